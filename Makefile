@@ -1,0 +1,39 @@
+# Two entry points: `make book` builds the site, `make test` runs every test.
+# Both create .venv/ from environment.txt first when it is missing or stale.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# The test run executes each chapter once with nbmake in a copy of the book
+# sources, then builds the book from those outputs with execution off.
+TEST_SRC := build/book-src
+
+.PHONY: book test assets lab clean
+
+$(STAMP): environment.txt pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r environment.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $@
+
+# Offline JavaScript (MathJax, widget manager) from the npm registry.
+assets: $(STAMP)
+	bash book/install_assets.sh
+
+book: $(STAMP) assets
+	MUJOCO_GL=egl $(VENV)/bin/jupyter-book build . --config _config.yml --toc book/_toc.yml \
+		--path-output book -W -n --keep-going
+
+test: $(STAMP) assets
+	rm -rf $(TEST_SRC) && mkdir -p $(TEST_SRC)
+	cp -r _config.yml book notebooks $(TEST_SRC)/
+	rm -rf $(TEST_SRC)/book/_build
+	MUJOCO_GL=egl BOOK_SRC=$(TEST_SRC) $(PY) -m pytest $(TEST_SRC)/notebooks tests \
+		--nbmake --overwrite $(PYTEST_ARGS)
+
+lab: $(STAMP)
+	$(VENV)/bin/jupyter lab notebooks/
+
+clean:
+	rm -rf build book/_build book/_static/vendor

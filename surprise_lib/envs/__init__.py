@@ -1,0 +1,98 @@
+"""The three sparse-reward tasks and the Teacher/Student pairs of the paper.
+
+Importing this module registers, with gymnasium:
+
+- ``surprise_lib/SparseMountainCar-v0`` (``power``)
+- ``surprise_lib/CartPoleSwingUp-v0`` (``x_limit``, ``pole_mass``)
+- ``surprise_lib/SparseHalfCheetah-v0`` (``head_angle_limit``)
+
+each with 500-step episodes. The two classic-control tasks also have a
+batched numpy implementation registered as their ``vector_entry_point``::
+
+    gym.make_vec("surprise_lib/CartPoleSwingUp-v0", num_envs=8,
+                 vectorization_mode="vector_entry_point", x_limit=2.4)
+
+``HETEROGENEITY`` maps each experiment of the paper to the keyword arguments
+of the Teacher's and the Student's environment and the environment id.
+"""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+from typing import Any, NamedTuple
+
+from gymnasium.envs.registration import register, registry
+
+from surprise_lib.envs.cartpole_swingup import CartPoleSwingUpEnv, CartPoleSwingUpVectorEnv
+from surprise_lib.envs.half_cheetah import SparseHalfCheetahEnv
+from surprise_lib.envs.mountain_car import SparseMountainCarEnv, SparseMountainCarVectorEnv
+
+MOUNTAINCAR = "surprise_lib/SparseMountainCar-v0"
+CARTPOLE = "surprise_lib/CartPoleSwingUp-v0"
+HALFCHEETAH = "surprise_lib/SparseHalfCheetah-v0"
+EPISODE_STEPS = 500
+
+_ENVS = {
+    MOUNTAINCAR: (
+        "surprise_lib.envs.mountain_car:SparseMountainCarEnv",
+        "surprise_lib.envs.mountain_car:SparseMountainCarVectorEnv",
+    ),
+    CARTPOLE: (
+        "surprise_lib.envs.cartpole_swingup:CartPoleSwingUpEnv",
+        "surprise_lib.envs.cartpole_swingup:CartPoleSwingUpVectorEnv",
+    ),
+    HALFCHEETAH: ("surprise_lib.envs.half_cheetah:SparseHalfCheetahEnv", None),
+}
+
+for _env_id, (_entry, _vector_entry) in _ENVS.items():
+    if _env_id not in registry:
+        register(
+            id=_env_id,
+            entry_point=_entry,
+            vector_entry_point=_vector_entry,
+            max_episode_steps=EPISODE_STEPS,
+        )
+
+
+class Heterogeneity(NamedTuple):
+    """One Teacher/Student pair: unpacks as ``(teacher_kwargs, student_kwargs, env_id)``."""
+
+    teacher_kwargs: MappingProxyType
+    student_kwargs: MappingProxyType
+    env_id: str
+
+
+def _pair(teacher: dict[str, Any], student: dict[str, Any], env_id: str) -> Heterogeneity:
+    return Heterogeneity(MappingProxyType(teacher), MappingProxyType(student), env_id)
+
+
+HETEROGENEITY: MappingProxyType[str, Heterogeneity] = MappingProxyType(
+    {
+        # A weaker engine: 2/3 of gymnasium's power.
+        "mountaincar-power": _pair({"power": 0.0015}, {"power": 0.001}, MOUNTAINCAR),
+        # A shorter track (the paper's values).
+        "cartpole-xlimit": _pair({"x_limit": 3.6}, {"x_limit": 2.4}, CARTPOLE),
+        # A heavier pole, on the Teacher's track.
+        "cartpole-polemass": _pair({"pole_mass": 0.1}, {"pole_mass": 0.12}, CARTPOLE),
+        # The Student may not pitch its torso beyond 1 rad.
+        "halfcheetah-headangle": _pair(
+            {"head_angle_limit": None}, {"head_angle_limit": 1.0}, HALFCHEETAH
+        ),
+        # The track limits of the authors' code, a second preset.
+        "cartpole-xlimit-code": _pair({"x_limit": 2.4}, {"x_limit": 1.2}, CARTPOLE),
+    }
+)
+
+__all__ = [
+    "CARTPOLE",
+    "EPISODE_STEPS",
+    "HALFCHEETAH",
+    "HETEROGENEITY",
+    "MOUNTAINCAR",
+    "CartPoleSwingUpEnv",
+    "CartPoleSwingUpVectorEnv",
+    "Heterogeneity",
+    "SparseHalfCheetahEnv",
+    "SparseMountainCarEnv",
+    "SparseMountainCarVectorEnv",
+]

@@ -1,0 +1,135 @@
+"""A numpy ``VectorEnv`` that steps N copies of a classic-control task at once.
+
+It behaves like gymnasium's ``SyncVectorEnv`` over N single environments made
+with ``gym.make`` (which adds a ``TimeLimit``): sub-environment ``i`` draws its
+start states from its own generator, seeded ``seed + i``; an episode that ends
+is reset on the *next* call to ``step`` (gymnasium's ``NEXT_STEP`` autoreset),
+which then returns the start observation with reward 0. The tests check the
+two step for step, resets included.
+
+The only work per step is one call of a vectorised physics kernel; Python
+loops run only over the (rare) sub-environments that reset.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from surprise_lib.envs._checks import positive_int
+
+
+class BatchedClassicEnv(VectorEnv):
+    """Base class: subclasses hold the physical state and implement three hooks.
+
+    - ``_reset_rows(rows, rngs)``: draw start states for the given rows, one
+      generator per row, exactly as the single environment's ``reset`` does.
+    - ``_advance(actions, rows)``: step the given rows and return their
+      ``(rewards, terminated)``.
+    - ``_observe()``: the ``(N, obs_dim)`` float32 observation of all rows.
+    """
+
+    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int,
+        single_observation_space: spaces.Space,
+        single_action_space: spaces.Space,
+        max_episode_steps: int | None,
+    ) -> None:
+        self.num_envs = positive_int("num_envs", num_envs)
+        if max_episode_steps is not None:
+            positive_int("max_episode_steps", max_episode_steps)
+        self.max_episode_steps = max_episode_steps
+        self.single_observation_space = single_observation_space
+        self.single_action_space = single_action_space
+        self.observation_space = batch_space(single_observation_space, num_envs)
+        self.action_space = batch_space(single_action_space, num_envs)
+        self.render_mode = None
+        self._rngs: list[np.random.Generator | None] = [None] * num_envs
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._started = False
+
+    # -- hooks ---------------------------------------------------------------
+    def _reset_rows(self, rows: np.ndarray, rngs: list[np.random.Generator]) -> None:
+        raise NotImplementedError
+
+    def _advance(self, actions: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _observe(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _check_actions(self, actions: Any) -> np.ndarray:
+        raise NotImplementedError
+
+    # -- gymnasium API -------------------------------------------------------
+    def reset(
+        self,
+        *,
+        seed: int | list[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is None:
+            seeds: list[int | None] = [None] * self.num_envs
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(
+                    f"seed must be None, an int or a list of {self.num_envs} seeds, "
+                    f"got a list of length {len(seeds)}"
+                )
+        mask = np.ones(self.num_envs, dtype=bool)
+        if options is not None and "reset_mask" in options:
+            mask = np.asarray(options["reset_mask"])
+            if mask.shape != (self.num_envs,) or mask.dtype != np.bool_ or not mask.any():
+                raise ValueError(
+                    f"options['reset_mask'] must be a bool array of shape ({self.num_envs},) "
+                    f"with at least one True, got {mask!r}"
+                )
+        if not self._started and not mask.all():
+            raise ValueError("the first reset must reset every sub-environment (no reset_mask)")
+        rows = np.flatnonzero(mask)
+        for i in rows:
+            if seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i], _ = seeding.np_random(seeds[i])
+        self._reset_rows(rows, [self._rngs[i] for i in rows])
+        self._elapsed[rows] = 0
+        self._needs_reset[rows] = False
+        self._started = True
+        return self._observe(), {}
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        actions = self._check_actions(actions)
+        rewards = np.zeros(self.num_envs, dtype=np.float64)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+
+        resetting = self._needs_reset
+        if resetting.any():
+            stepping = np.flatnonzero(~resetting)
+            rows = np.flatnonzero(resetting)
+            self._reset_rows(rows, [self._rngs[i] for i in rows])
+            self._elapsed[rows] = 0
+        else:
+            stepping = slice(None)
+        if not isinstance(stepping, np.ndarray) or stepping.size:
+            rewards[stepping], terminated[stepping] = self._advance(actions[stepping], stepping)
+            self._elapsed[stepping] += 1
+            if self.max_episode_steps is not None:
+                truncated[stepping] = self._elapsed[stepping] >= self.max_episode_steps
+        self._needs_reset = terminated | truncated
+        return self._observe(), rewards, terminated, truncated, {}

@@ -1,0 +1,201 @@
+"""CartPole swing-up: the pole starts hanging down and must be swung up and held.
+
+Physics are gymnasium's ``CartPole-v1`` equations (Barto, Sutton and Anderson
+1983, as corrected by Florian 2007) with explicit Euler steps of 0.02 s, a
+1.0 kg cart, a pole of half-length 0.5 m and pushes of +-10 N. Two things
+differ from ``CartPole-v1``:
+
+- The pole starts *down* (angle pi +- 0.05, the rest of the state +- 0.05) and
+  the episode does not end when the pole falls; it ends only when the cart
+  leaves its track, ``|x| > x_limit``.
+- The reward is sparse: 1 on every step where the pole is within 12 degrees of
+  upright and the cart is on its track, else 0.
+
+Knobs. ``x_limit`` is the half-length of the track (the paper's Teacher has
+3.6 m, its Student 2.4 m). ``pole_mass`` changes the pole's mass; the total
+mass and the mass-length product are recomputed from it, so the physics stay
+those of a real heavier pole (the authors' code changed the mass alone).
+
+Observation. ``(x, x_dot, cos(theta), sin(theta), theta_dot)``, theta = 0
+upright. A swing-up policy turns the pole over and over, so a raw angle would
+grow without bound and two identical poses would look different to a learned
+dynamics model; cos and sin are smooth, bounded and the same for the same
+pose. Inside, the angle is kept wrapped to [-pi, pi).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+
+from surprise_lib.envs._batched import BatchedClassicEnv
+from surprise_lib.envs._checks import no_unknown, positive
+
+GRAVITY = 9.8
+CART_MASS = 1.0
+HALF_LENGTH = 0.5
+FORCE_MAG = 10.0
+TAU = 0.02
+UPRIGHT_COS = math.cos(12 * 2 * math.pi / 360)  # within 12 degrees of upright
+DEFAULT_X_LIMIT = 3.6
+DEFAULT_POLE_MASS = 0.1
+_KWARGS = ("x_limit", "pole_mass", "render_mode")
+
+OBSERVATION_SPACE = spaces.Box(
+    low=np.array([-np.inf, -np.inf, -1.0, -1.0, -np.inf], dtype=np.float32),
+    high=np.array([np.inf, np.inf, 1.0, 1.0, np.inf], dtype=np.float32),
+    dtype=np.float32,
+)
+ACTION_SPACE = spaces.Discrete(2)
+
+
+def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    """Map angles to [-pi, pi)."""
+    return (theta + np.pi) % (2 * np.pi) - np.pi
+
+
+def cartpole_step(
+    state: np.ndarray, action: np.ndarray, pole_mass: float, x_limit: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Advance N cart-poles one Euler step.
+
+    Args:
+        state: (N, 4) float64 ``(x, x_dot, theta, theta_dot)``.
+        action: (N,) integers, 1 pushes right, 0 pushes left.
+        pole_mass: pole mass in kg; total mass and mass-length follow from it.
+        x_limit: half-length of the track in metres.
+
+    Returns:
+        ``(next_state, reward, terminated)`` with the angle wrapped.
+    """
+    x, x_dot, theta, theta_dot = state.T
+    total_mass = CART_MASS + pole_mass
+    polemass_length = pole_mass * HALF_LENGTH
+    force = np.where(action == 1, FORCE_MAG, -FORCE_MAG)
+    cos, sin = np.cos(theta), np.sin(theta)
+    temp = (force + polemass_length * np.square(theta_dot) * sin) / total_mass
+    theta_acc = (GRAVITY * sin - cos * temp) / (
+        HALF_LENGTH * (4.0 / 3.0 - pole_mass * np.square(cos) / total_mass)
+    )
+    x_acc = temp - polemass_length * theta_acc * cos / total_mass
+    new = np.empty_like(state)
+    new[:, 0] = x + TAU * x_dot
+    new[:, 1] = x_dot + TAU * x_acc
+    new[:, 2] = wrap_angle(theta + TAU * theta_dot)
+    new[:, 3] = theta_dot + TAU * theta_acc
+    on_track = np.abs(new[:, 0]) <= x_limit
+    upright = np.cos(new[:, 2]) >= UPRIGHT_COS
+    reward = (on_track & upright).astype(np.float64)
+    return new, reward, ~on_track
+
+
+def observe(state: np.ndarray) -> np.ndarray:
+    """(N, 4) physical state -> (N, 5) float32 observation."""
+    x, x_dot, theta, theta_dot = state.T
+    return np.stack([x, x_dot, np.cos(theta), np.sin(theta), theta_dot], axis=1).astype(np.float32)
+
+
+def _start_state(rng: np.random.Generator) -> np.ndarray:
+    state = rng.uniform(low=-0.05, high=0.05, size=(4,))
+    state[2] = wrap_angle(state[2] + np.pi)
+    return state
+
+
+class CartPoleSwingUpEnv(CartPoleEnv):
+    """Sparse-reward cart-pole swing-up (registered id
+    ``surprise_lib/CartPoleSwingUp-v0``, 500 steps per episode).
+
+    Args:
+        x_limit: half-length of the track in metres, > 0 (default 3.6).
+        pole_mass: pole mass in kg, > 0 (default 0.1).
+        render_mode: ``None`` or ``"rgb_array"``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        x_limit: float = DEFAULT_X_LIMIT,
+        pole_mass: float = DEFAULT_POLE_MASS,
+        render_mode: str | None = None,
+        **unknown,
+    ) -> None:
+        no_unknown("CartPoleSwingUp", unknown, _KWARGS)
+        x_limit = positive("x_limit", x_limit)
+        pole_mass = positive("pole_mass", pole_mass)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        super().__init__(render_mode=render_mode)
+        # Keep the parent's attributes consistent: its renderer reads them.
+        self.x_limit = self.x_threshold = x_limit
+        self.masspole = pole_mass
+        self.total_mass = CART_MASS + pole_mass
+        self.polemass_length = pole_mass * HALF_LENGTH
+        self.observation_space = OBSERVATION_SPACE
+        self.action_space = ACTION_SPACE
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super(CartPoleEnv, self).reset(seed=seed)
+        self.state = _start_state(self.np_random)
+        return observe(self.state[None])[0], {}
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise ValueError(f"action must be 0 or 1, got {action!r}")
+        if self.state is None:
+            raise RuntimeError("call reset() before step()")
+        new, reward, terminated = cartpole_step(
+            np.asarray(self.state)[None], np.asarray([action]), self.masspole, self.x_limit
+        )
+        self.state = new[0]
+        return observe(new)[0], float(reward[0]), bool(terminated[0]), False, {}
+
+
+class CartPoleSwingUpVectorEnv(BatchedClassicEnv):
+    """N cart-pole swing-ups stepped together in numpy; see :mod:`._batched`."""
+
+    def __init__(
+        self,
+        num_envs: int,
+        x_limit: float = DEFAULT_X_LIMIT,
+        pole_mass: float = DEFAULT_POLE_MASS,
+        max_episode_steps: int | None = 500,
+        render_mode: str | None = None,
+        **unknown,
+    ) -> None:
+        no_unknown("CartPoleSwingUp (vector)", unknown, (*_KWARGS, "max_episode_steps"))
+        if render_mode is not None:
+            raise ValueError(
+                f"the batched CartPoleSwingUp does not render; got render_mode={render_mode!r}, "
+                "allowed: None (render a single environment instead)"
+            )
+        self.x_limit = positive("x_limit", x_limit)
+        self.pole_mass = positive("pole_mass", pole_mass)
+        super().__init__(num_envs, OBSERVATION_SPACE, ACTION_SPACE, max_episode_steps)
+        self._state = np.zeros((num_envs, 4))
+
+    def _check_actions(self, actions: Any) -> np.ndarray:
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,):
+            raise ValueError(f"actions must have shape ({self.num_envs},), got {actions.shape}")
+        if not np.issubdtype(actions.dtype, np.integer) or not np.isin(actions, (0, 1)).all():
+            raise ValueError(f"actions must be integers 0 or 1, got {actions!r}")
+        return actions
+
+    def _reset_rows(self, rows, rngs) -> None:
+        for i, rng in zip(rows, rngs, strict=True):
+            self._state[i] = _start_state(rng)
+
+    def _advance(self, actions, rows):
+        new, reward, terminated = cartpole_step(
+            self._state[rows], actions, self.pole_mass, self.x_limit
+        )
+        self._state[rows] = new
+        return reward, terminated
+
+    def _observe(self) -> np.ndarray:
+        return observe(self._state)

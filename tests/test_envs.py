@@ -1,0 +1,378 @@
+"""The sparse-reward environments: physics against gymnasium, rewards, knobs,
+errors, rendering, seeding and the batched implementations."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+from gymnasium.utils.env_checker import check_env
+
+import surprise_lib  # noqa: F401  (registers the environments)
+from surprise_lib.envs import (
+    CARTPOLE,
+    HALFCHEETAH,
+    HETEROGENEITY,
+    MOUNTAINCAR,
+    CartPoleSwingUpVectorEnv,
+    SparseMountainCarVectorEnv,
+)
+from surprise_lib.envs.cartpole_swingup import cartpole_step
+
+ALL_IDS = [MOUNTAINCAR, CARTPOLE, HALFCHEETAH]
+
+
+def pumping_action(obs: np.ndarray, rng: np.random.Generator, noise: float) -> np.ndarray:
+    """Push along the velocity (reaches the MountainCar goal), plus noise that
+    also produces out-of-range forces (clipped by the environment)."""
+    jitter = noise * rng.normal() if noise else 0.0
+    return np.array([np.sign(obs[1]) * 1.2 + jitter], dtype=np.float32)
+
+
+# -- MountainCar ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("power", [0.0015, 0.001, 0.0007])
+def test_mountaincar_matches_gymnasium_step_for_step(power):
+    """Same state after every step as gymnasium's MountainCarContinuous-v0 with
+    the same power, exactly (bit for bit), through goals, walls and clipping."""
+    rng = np.random.default_rng(0)
+    goals = walls = 0
+    for episode in range(12):
+        ours = gym.make(MOUNTAINCAR, power=power)
+        ref = gym.make("MountainCarContinuous-v0", max_episode_steps=500)
+        ref.unwrapped.power = power
+        obs, _ = ours.reset(seed=episode)
+        ref_obs, _ = ref.reset(seed=episode)
+        np.testing.assert_array_equal(obs, ref_obs)
+        noise = [0.0, 0.5, 3.0][episode % 3]
+        for _ in range(500):
+            act = pumping_action(obs, rng, noise) if episode % 2 else rng.normal(size=1) * 2
+            act = act.astype(np.float32)
+            obs, reward, term, trunc, _ = ours.step(act)
+            ref_obs, ref_reward, ref_term, ref_trunc, _ = ref.step(act)
+            np.testing.assert_array_equal(obs, ref_obs)
+            assert (term, trunc) == (ref_term, ref_trunc)
+            # Sparse: 100 exactly at the goal, nothing else (no action cost).
+            assert reward == (100.0 if term else 0.0)
+            walls += bool(obs[0] <= -1.2)
+            if term or trunc:
+                goals += term
+                break
+    assert goals >= 3, "the pumping policy should reach the goal in several episodes"
+    assert walls >= 1, "the left wall (position clamp) should have been hit"
+
+
+def test_mountaincar_power_changes_the_car():
+    """A weaker engine needs longer to pump its way to the goal, and climbs
+    less high under the same open-loop push."""
+    steps_to_goal, heights = {}, {}
+    for power in (0.0015, 0.001, 0.0005):
+        env = gym.make(MOUNTAINCAR, power=power)
+        obs, _ = env.reset(seed=3)
+        for t in range(500):
+            obs, _, term, _, _ = env.step(pumping_action(obs, None, noise=0.0))
+            if term:
+                break
+        steps_to_goal[power] = t
+        obs, _ = env.reset(seed=3)
+        heights[power] = max(env.step(np.ones(1, np.float32))[0][0] for _ in range(30))
+    assert steps_to_goal[0.0015] < steps_to_goal[0.001] < steps_to_goal[0.0005] < 499
+    assert heights[0.0015] > heights[0.001] > heights[0.0005]
+
+
+# -- CartPole swing-up ---------------------------------------------------------
+
+
+def gymnasium_cartpole(pole_mass: float) -> CartPoleEnv:
+    """gymnasium's CartPole with its mass parameters set consistently by hand."""
+    env = CartPoleEnv()
+    env.masspole = pole_mass
+    env.total_mass = env.masscart + pole_mass
+    env.polemass_length = pole_mass * env.length
+    env.theta_threshold_radians = np.inf  # let it fall: we compare physics only
+    env.x_threshold = np.inf
+    return env
+
+
+@pytest.mark.parametrize("pole_mass", [0.1, 0.12, 0.5])
+def test_cartpole_physics_match_gymnasium(pole_mass):
+    """From random states (angles all round the circle), one step of our kernel
+    equals gymnasium's CartPole equations with the same masses."""
+    rng = np.random.default_rng(1)
+    ref = gymnasium_cartpole(pole_mass)
+    ref.reset(seed=0)
+    states = rng.uniform([-2, -3, -np.pi, -8], [2, 3, np.pi, 8], size=(300, 4))
+    actions = rng.integers(0, 2, size=300)
+    ours, _, _ = cartpole_step(states, actions, pole_mass, x_limit=10.0)
+    for state, action, new in zip(states, actions, ours, strict=True):
+        ref.state = state.copy()
+        ref.step(int(action))
+        expected = np.array(ref.state)
+        np.testing.assert_allclose(new[[0, 1, 3]], expected[[0, 1, 3]], rtol=1e-12, atol=1e-12)
+        # Same angle modulo a full turn (ours is wrapped to [-pi, pi)).
+        assert math.isclose(math.cos(new[2]), math.cos(expected[2]), abs_tol=1e-12)
+        assert math.isclose(math.sin(new[2]), math.sin(expected[2]), abs_tol=1e-12)
+        assert -np.pi <= new[2] < np.pi
+
+
+def test_cartpole_pole_mass_recomputes_total_mass():
+    """A heavier pole changes the cart's acceleration as real physics says:
+    with the pole at rest upright, x_acc = F / (m_cart + m_pole)."""
+    for pole_mass in (0.1, 0.3):
+        state = np.zeros((1, 4))
+        new, _, _ = cartpole_step(state, np.array([1]), pole_mass, x_limit=3.6)
+        x_acc = new[0, 1] / 0.02
+        # Upright, at rest: theta_acc = -F cos / (l (4/3 - m cos^2 / M) M), and
+        # x_acc = F/M - m l theta_acc / M.
+        total = 1.0 + pole_mass
+        theta_acc = -(10.0 / total) / (0.5 * (4 / 3 - pole_mass / total))
+        expected = 10.0 / total - pole_mass * 0.5 * theta_acc / total
+        assert math.isclose(x_acc, expected, rel_tol=1e-12)
+    env = gym.make(CARTPOLE, pole_mass=0.3).unwrapped
+    assert env.total_mass == pytest.approx(1.3) and env.polemass_length == pytest.approx(0.15)
+
+
+def test_cartpole_start_reward_and_termination():
+    env = gym.make(CARTPOLE, x_limit=2.4)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (5,) and obs[2] < -0.99  # cos(theta) ~ -1: hanging down
+    # Rewards: inside 12 degrees of upright and on the track -> 1, else 0.
+    base = env.unwrapped
+    for angle, x, reward, done in [
+        (0.0, 0.0, 1.0, False),
+        (math.radians(11.0), 1.0, 1.0, False),
+        (math.radians(20.0), 0.0, 0.0, False),
+        (math.pi, 0.0, 0.0, False),
+        (0.0, 2.5, 0.0, True),
+    ]:
+        base.state = np.array([x, 0.0, angle, 0.0])
+        # Push against the pole's fall so it stays inside the tested band.
+        _, r, term, _, _ = env.step(0 if angle > 0 else 1)
+        assert (r, term) == (reward, done), (angle, x)
+    # The angle is wrapped: a pole turned once fully still scores.
+    base.state = np.array([0.0, 0.0, 2 * math.pi + 0.01, 0.0])
+    _, r, *_ = env.step(0)
+    assert r == 1.0 and -math.pi <= base.state[2] < math.pi
+
+
+# -- HalfCheetah ---------------------------------------------------------------
+
+
+def test_halfcheetah_dynamics_are_gymnasiums_and_reward_is_sparse():
+    ours = gym.make(HALFCHEETAH)
+    ref = gym.make("HalfCheetah-v5")
+    obs, _ = ours.reset(seed=5)
+    ref_obs, _ = ref.reset(seed=5)
+    np.testing.assert_array_equal(obs, ref_obs)
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        act = rng.uniform(-1, 1, size=6).astype(np.float32)
+        obs, reward, term, _, info = ours.step(act)
+        ref_obs, ref_reward, *_ = ref.step(act)
+        np.testing.assert_array_equal(obs, ref_obs)
+        assert info["dense_reward"] == ref_reward
+        assert reward == float(abs(ours.unwrapped.data.qpos[0]) > 5.0)
+        assert not term
+    # Far from the origin, either way, the reward is 1.
+    base = ours.unwrapped
+    for x in (6.0, -6.0, 4.0):
+        qpos, qvel = base.data.qpos.copy(), base.data.qvel.copy() * 0
+        qpos[0] = x
+        base.set_state(qpos, qvel)
+        _, reward, *_ = ours.step(np.zeros(6, dtype=np.float32))
+        assert reward == (1.0 if abs(x) > 5 else 0.0)
+
+
+def test_halfcheetah_head_angle_limit_terminates():
+    for limit, expect in [(1.0, True), (None, False)]:
+        env = gym.make(HALFCHEETAH, head_angle_limit=limit)
+        env.reset(seed=0)
+        base = env.unwrapped
+        qpos = base.data.qpos.copy()
+        qpos[2] = 1.3  # tipped over beyond 1 rad
+        base.set_state(qpos, base.data.qvel.copy())
+        _, _, term, _, info = env.step(np.zeros(6, dtype=np.float32))
+        assert term is expect
+        assert abs(info["torso_pitch"]) > 1.0
+
+
+# -- common behaviour ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_env_checker_passes(env_id):
+    check_env(gym.make(env_id).unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_episode_length_and_seeded_reset(env_id):
+    env = gym.make(env_id)
+    assert env.spec.max_episode_steps == 500
+    first, _ = env.reset(seed=11)
+    env.reset(seed=12)
+    again, _ = env.reset(seed=11)
+    np.testing.assert_array_equal(first, again)
+    other, _ = env.reset(seed=12)
+    assert not np.array_equal(first, other)
+
+
+def test_classic_episode_truncates_at_500():
+    env = gym.make(CARTPOLE, x_limit=100.0)
+    env.reset(seed=0)
+    for t in range(1, 501):
+        _, _, term, trunc, _ = env.step(t % 2)
+        assert not term
+        if trunc:
+            break
+    assert t == 500 and trunc
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_rgb_array_render_works_headless(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    frame = env.render()
+    env.close()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    assert frame.std() > 5, "the frame should show something, not a flat colour"
+
+
+BAD_PARAMETERS = [
+    (MOUNTAINCAR, {"power": 0.0}, "power"),
+    (MOUNTAINCAR, {"power": -1e-3}, "power"),
+    (MOUNTAINCAR, {"power": float("nan")}, "power"),
+    (MOUNTAINCAR, {"power": "strong"}, "power"),
+    (CARTPOLE, {"pole_mass": 0}, "pole_mass"),
+    (CARTPOLE, {"pole_mass": -0.1}, "pole_mass"),
+    (CARTPOLE, {"x_limit": 0.0}, "x_limit"),
+    (CARTPOLE, {"x_limit": float("inf")}, "x_limit"),
+    (HALFCHEETAH, {"head_angle_limit": -1.0}, "head_angle_limit"),
+    (HALFCHEETAH, {"head_angle_limit": float("nan")}, "head_angle_limit"),
+    (MOUNTAINCAR, {"powr": 0.001}, "powr"),
+    (CARTPOLE, {"pole_length": 1.0}, "pole_length"),
+    (HALFCHEETAH, {"angle_limit": 1.0}, "angle_limit"),
+]
+
+
+@pytest.mark.parametrize(("env_id", "kwargs", "name"), BAD_PARAMETERS)
+def test_invalid_parameters_raise_value_error_naming_them(env_id, kwargs, name):
+    with pytest.raises(ValueError, match=name) as excinfo:
+        gym.make(env_id, **kwargs)
+    message = str(excinfo.value)
+    value = next(iter(kwargs.values()))
+    assert repr(value) in message or "allowed" in message
+
+
+@pytest.mark.parametrize(("env_id", "kwargs", "name"), BAD_PARAMETERS[:8] + BAD_PARAMETERS[10:12])
+def test_invalid_parameters_raise_in_the_batched_envs_too(env_id, kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
+
+
+def test_heterogeneity_pairs():
+    assert set(HETEROGENEITY) >= {
+        "mountaincar-power",
+        "cartpole-xlimit",
+        "cartpole-polemass",
+        "halfcheetah-headangle",
+        "cartpole-xlimit-code",
+    }
+    teacher, student, env_id = HETEROGENEITY["mountaincar-power"]
+    assert env_id == MOUNTAINCAR and student["power"] < teacher["power"]
+    assert HETEROGENEITY["cartpole-xlimit"].student_kwargs["x_limit"] == 2.4
+    assert HETEROGENEITY["cartpole-xlimit-code"].teacher_kwargs["x_limit"] == 2.4
+    assert HETEROGENEITY["cartpole-polemass"].student_kwargs["pole_mass"] == 0.12
+    assert HETEROGENEITY["halfcheetah-headangle"].student_kwargs["head_angle_limit"] == 1.0
+    for name, (teacher, student, env_id) in HETEROGENEITY.items():
+        t, s = gym.make(env_id, **teacher), gym.make(env_id, **student)
+        assert t.observation_space == s.observation_space, name
+        assert t.action_space == s.action_space, name
+    with pytest.raises(TypeError):
+        HETEROGENEITY["mountaincar-power"].student_kwargs["power"] = 1.0  # read-only
+
+
+# -- batched environments ---------------------------------------------------------
+
+
+def test_make_vec_returns_the_batched_envs():
+    mc = gym.make_vec(MOUNTAINCAR, num_envs=3, vectorization_mode="vector_entry_point")
+    cp = gym.make_vec(CARTPOLE, num_envs=3, vectorization_mode="vector_entry_point", x_limit=2.4)
+    assert isinstance(mc, SparseMountainCarVectorEnv) and mc.max_episode_steps == 500
+    assert isinstance(cp, CartPoleSwingUpVectorEnv) and cp.x_limit == 2.4
+    assert mc.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+
+
+def policy_actions(env_id, obs, rng, step):
+    if env_id == MOUNTAINCAR:
+        # Mostly pumping (many goals), sometimes random and out of range.
+        pump = (np.sign(obs[:, 1]) * 1.1).astype(np.float32)
+        rand = rng.normal(size=len(obs)).astype(np.float32) * 2
+        # Even-numbered cars pump (goals), odd ones act at random (time limits).
+        return np.where(np.arange(len(obs)) % 2 == 0, pump, rand)[:, None]
+    return rng.integers(0, 2, size=len(obs))
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kwargs"),
+    [
+        (MOUNTAINCAR, {"power": 0.0015}),
+        (MOUNTAINCAR, {"power": 0.001}),
+        # A short track so carts leave it often (terminations mid-episode).
+        (CARTPOLE, {"x_limit": 0.3}),
+        (CARTPOLE, {"x_limit": 3.6, "pole_mass": 0.12}),
+    ],
+)
+def test_batched_env_equals_sync_vector_env(env_id, kwargs):
+    """Same start states, observations, rewards, terminations and truncations
+    as gymnasium's SyncVectorEnv of single environments, step for step, across
+    autoresets (goal, track limit and time limit)."""
+    n, steps = 5, 700
+    ours = gym.make_vec(
+        env_id, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=120, **kwargs
+    )
+    ref = gym.make_vec(
+        env_id, num_envs=n, vectorization_mode="sync", max_episode_steps=120, **kwargs
+    )
+    obs, _ = ours.reset(seed=42)
+    ref_obs, _ = ref.reset(seed=42)
+    np.testing.assert_array_equal(obs, ref_obs)
+    rng = np.random.default_rng(7)
+    events = {"term": 0, "trunc": 0, "reward": 0}
+    for step in range(steps):
+        act = policy_actions(env_id, obs, rng, step)
+        obs, rew, term, trunc, _ = ours.step(act)
+        ref_obs, ref_rew, ref_term, ref_trunc, _ = ref.step(act)
+        np.testing.assert_array_equal(obs, ref_obs, err_msg=f"step {step}")
+        np.testing.assert_array_equal(rew, ref_rew)
+        np.testing.assert_array_equal(term, ref_term)
+        np.testing.assert_array_equal(trunc, ref_trunc)
+        events["term"] += term.sum()
+        events["trunc"] += trunc.sum()
+        events["reward"] += (rew > 0).sum()
+        if step == 300:  # reseeding mid-run must agree too
+            obs, _ = ours.reset(seed=[1, 2, 3, 4, 5])
+            ref_obs, _ = ref.reset(seed=[1, 2, 3, 4, 5])
+            np.testing.assert_array_equal(obs, ref_obs)
+    assert events["term"] > 0 and events["trunc"] > 0, events
+    if env_id == MOUNTAINCAR:
+        assert events["reward"] > 0
+
+
+def test_batched_env_rejects_bad_actions_and_step_before_reset():
+    env = gym.make_vec(MOUNTAINCAR, num_envs=4, vectorization_mode="vector_entry_point")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros((4, 1)))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(4, 1\)"):
+        env.step(np.zeros((3, 1)))
+    cp = gym.make_vec(CARTPOLE, num_envs=2, vectorization_mode="vector_entry_point")
+    cp.reset(seed=0)
+    with pytest.raises(ValueError, match="0 or 1"):
+        cp.step(np.array([0, 2]))
+    with pytest.raises(ValueError, match="num_envs"):
+        gym.make_vec(CARTPOLE, num_envs=0, vectorization_mode="vector_entry_point")
