@@ -73,11 +73,12 @@ def test_mountaincar_power_changes_the_car():
     for power in (0.0015, 0.001, 0.0005):
         env = gym.make(MOUNTAINCAR, power=power)
         obs, _ = env.reset(seed=3)
+        steps_to_goal[power] = 500
         for t in range(500):
             obs, _, term, _, _ = env.step(pumping_action(obs, None, noise=0.0))
             if term:
+                steps_to_goal[power] = t
                 break
-        steps_to_goal[power] = t
         obs, _ = env.reset(seed=3)
         heights[power] = max(env.step(np.ones(1, np.float32))[0][0] for _ in range(30))
     assert steps_to_goal[0.0015] < steps_to_goal[0.001] < steps_to_goal[0.0005] < 499
