@@ -1,0 +1,200 @@
+"""TRPO, PPO, behaviour cloning and the rollout: math against closed forms."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from torch.distributions import kl_divergence
+
+import surprise_lib  # noqa: F401
+from surprise_lib.bc import behaviour_clone, imitation_loss
+from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, flat_params, make_policy
+from surprise_lib.rollout import Sampler, make_vec_env
+from surprise_lib.trpo import conjugate_gradient, gae, trpo_step
+
+torch.set_num_threads(1)
+
+
+def test_gae_hand_computed():
+    """One environment, 4 steps: an episode that terminates after step 1, then
+    one cut by the end of the batch (bootstrapped). gamma 0.9, lambda 0.5."""
+    g, lam = 0.9, 0.5
+    r = torch.tensor([[1.0], [2.0], [0.0], [3.0]])
+    v = torch.tensor([[0.5], [1.0], [0.2], [0.4]])
+    v_next = torch.tensor([[1.0], [9.0], [0.4], [2.0]])  # 9.0 must be ignored: terminal
+    terminated = torch.tensor([[False], [True], [False], [False]])
+    done = torch.tensor([[False], [True], [False], [False]])
+    adv, ret = gae(r, v, v_next, terminated, done, gamma=g, lam=lam)
+    # By hand: deltas
+    d3 = 3.0 + 0.9 * 2.0 - 0.4  # 4.4, bootstrapped from V(s_4) = 2.0
+    d2 = 0.0 + 0.9 * 0.4 - 0.2  # 0.16
+    d1 = 2.0 + 0.0 - 1.0  # 1.0, terminal: no future value
+    d0 = 1.0 + 0.9 * 1.0 - 0.5  # 1.4
+    a3 = d3
+    a2 = d2 + 0.45 * a3  # 0.16 + 1.98 = 2.14
+    a1 = d1  # the episode ended: nothing flows back across it
+    a0 = d0 + 0.45 * a1  # 1.4 + 0.45 = 1.85
+    expected = torch.tensor([[a0], [a1], [a2], [a3]])
+    torch.testing.assert_close(adv, expected)
+    torch.testing.assert_close(ret, expected + v)
+
+
+def test_gae_with_lambda_one_is_monte_carlo_return_minus_value():
+    rng = np.random.default_rng(0)
+    T = 12
+    r = torch.tensor(rng.normal(size=(T, 1)), dtype=torch.float32)
+    v = torch.tensor(rng.normal(size=(T, 1)), dtype=torch.float32)
+    v_next = torch.roll(v, -1, 0)
+    terminated = torch.zeros(T, 1, dtype=torch.bool)
+    terminated[-1] = True
+    adv, _ = gae(r, v, v_next, terminated, terminated.clone(), gamma=0.95, lam=1.0)
+    discounted = [sum(0.95**k * float(r[t + k]) for k in range(T - t)) for t in range(T)]
+    torch.testing.assert_close(adv[:, 0], torch.tensor(discounted) - v[:, 0], rtol=1e-5, atol=1e-5)
+
+
+def test_conjugate_gradient_matches_linalg_solve():
+    gen = torch.Generator().manual_seed(0)
+    m = torch.randn(30, 30, generator=gen, dtype=torch.float64)
+    a = m @ m.T + 0.5 * torch.eye(30, dtype=torch.float64)
+    b = torch.randn(30, generator=gen, dtype=torch.float64)
+    x = conjugate_gradient(lambda v: a @ v, b, iterations=60, tolerance=1e-20)
+    torch.testing.assert_close(x, torch.linalg.solve(a, b), rtol=1e-8, atol=1e-8)
+    # Ten iterations already give a direction well aligned with the solution.
+    x10 = conjugate_gradient(lambda v: a @ v, b, iterations=10)
+    cos = torch.nn.functional.cosine_similarity(x10, torch.linalg.solve(a, b), dim=0)
+    assert cos > 0.9
+
+
+def fisher_setup(policy, obs):
+    params = list(policy.parameters())
+    names = [name for name, _ in policy.named_parameters()]
+    with torch.no_grad():
+        reference = policy(obs)
+
+    def mean_kl(flat):
+        # KL(reference || policy with parameters ``flat``), as a function of flat.
+        offset, tensors = 0, []
+        for p in params:
+            tensors.append(flat[offset : offset + p.numel()].view_as(p))
+            offset += p.numel()
+        out = torch.func.functional_call(policy, dict(zip(names, tensors, strict=True)), (obs,))
+        return kl_divergence(reference, out).mean()
+
+    return mean_kl
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_fisher_vector_product_is_the_kl_hessian(discrete):
+    """TRPO's curvature: the Hessian of the mean KL at the old parameters,
+    compared against torch.autograd.functional.hessian on a tiny policy."""
+    torch.manual_seed(0)
+    policy = CategoricalPolicy(3, 3, (4,)) if discrete else GaussianPolicy(3, 2, (4,))
+    obs = torch.randn(16, 3)
+    mean_kl = fisher_setup(policy, obs)
+    theta = flat_params(policy).requires_grad_(True)
+    hessian = torch.autograd.functional.hessian(mean_kl, theta.detach())
+    # The product the TRPO update uses (double backward through grad KL).
+    params = list(policy.parameters())
+    with torch.no_grad():
+        old = policy(obs)
+    kl = kl_divergence(old, policy(obs)).mean()
+    grad_kl = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
+    v = torch.randn_like(theta)
+    hv = torch.cat([h.reshape(-1) for h in torch.autograd.grad(grad_kl @ v, params)])
+    torch.testing.assert_close(hv, hessian @ v, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+@pytest.mark.parametrize("max_kl", [1e-3, 0.01, 0.1])
+def test_line_search_never_violates_the_kl_bound(discrete, max_kl):
+    for seed in range(4):
+        torch.manual_seed(seed)
+        policy = CategoricalPolicy(4, 3, (16,)) if discrete else GaussianPolicy(4, 2, (16,))
+        obs = torch.randn(256, 4)
+        with torch.no_grad():
+            old = policy(obs)
+            act = old.sample()
+        adv = torch.randn(256) * 10 ** (seed - 1)  # advantage scales 0.1 .. 100
+        stats = trpo_step(policy, obs, act, adv, max_kl=max_kl)
+        with torch.no_grad():
+            kl = kl_divergence(old, policy(obs)).mean().item()
+        assert kl <= max_kl * (1 + 1e-6)
+        if stats.accepted:
+            assert stats.surrogate_after > stats.surrogate_before
+            assert kl > 0
+
+
+def test_rejected_step_restores_the_policy():
+    torch.manual_seed(0)
+    policy = GaussianPolicy(3, 1, (8,))
+    obs = torch.randn(64, 3)
+    act = policy(obs).sample()
+    before = flat_params(policy)
+    # Zero advantages: no step can improve the surrogate.
+    stats = trpo_step(policy, obs, act, torch.zeros(64))
+    assert not stats.accepted
+    torch.testing.assert_close(flat_params(policy), before, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_behaviour_cloning_drives_the_imitation_loss_down(discrete):
+    torch.manual_seed(0)
+    obs = torch.randn(1000, 4)
+    if discrete:
+        act = (obs[:, 0] + 0.5 * obs[:, 1] > 0).long()  # a deterministic expert
+        student = CategoricalPolicy(4, 2, (32, 32))
+    else:
+        act = torch.tanh(obs[:, :2] @ torch.tensor([[1.0, -0.5], [0.3, 0.8]]))
+        student = GaussianPolicy(4, 2, (32, 32))
+    optimizer = torch.optim.Adam(student.parameters(), lr=1e-3)
+    with torch.no_grad():
+        start = imitation_loss(student, obs, act).item()
+    for _ in range(30):
+        behaviour_clone(student, optimizer, obs, act, minibatches=16)
+    with torch.no_grad():
+        end = imitation_loss(student, obs, act).item()
+    assert end < start - 0.5
+    if discrete:
+        agreement = (student(obs).probs.argmax(-1) == act).float().mean()
+        assert agreement > 0.95
+    with pytest.raises(ValueError, match="at least one"):
+        behaviour_clone(student, optimizer, obs[:0], act[:0])
+
+
+def test_sampler_batches_are_real_transitions():
+    """Every slot holds a transition of the environment: next_obs is what the
+    env returned, obs of the next step is next_obs unless the episode ended."""
+    envs = make_vec_env("surprise_lib/CartPoleSwingUp-v0", 3, x_limit=0.5)
+    sampler = Sampler(envs, seed=0)
+    policy = make_policy(envs.single_observation_space, envs.single_action_space, (8,))
+    batch = sampler.collect(policy, 200)
+    assert batch.obs.shape == (200, 3, 5) and batch.act.shape == (200, 3)
+    assert batch.done.any(), "a 0.5 m track should end episodes"
+    follows = ~batch.done[:-1]
+    torch.testing.assert_close(batch.obs[1:][follows], batch.next_obs[:-1][follows])
+    # After an episode ended, the next observation is a fresh start (pole down).
+    starts = batch.obs[1:][batch.done[:-1]]
+    assert (starts[:, 2] < -0.99).all()
+    assert len(batch.episode_returns) == int(batch.done.sum())
+    assert sampler.total_steps == 600
+
+
+def test_policy_fast_sample_has_the_distributions_law():
+    torch.manual_seed(0)
+    for policy in (GaussianPolicy(2, 1, (8,)), CategoricalPolicy(2, 3, (8,))):
+        obs = torch.zeros(20000, 2)
+        fast = policy.sample(obs).float()
+        slow = policy(obs).sample().float()
+        assert abs(fast.mean() - slow.mean()) < 0.03
+        assert abs(fast.std() - slow.std()) < 0.03
+
+
+def test_make_vec_env_uses_our_batched_env_only_for_our_ids():
+    from surprise_lib.envs import SparseMountainCarVectorEnv
+
+    assert isinstance(
+        make_vec_env("surprise_lib/SparseMountainCar-v0", 2), SparseMountainCarVectorEnv
+    )
+    assert isinstance(make_vec_env("CartPole-v1", 2), gym.vector.SyncVectorEnv)
