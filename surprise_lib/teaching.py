@@ -277,6 +277,160 @@ def _fit_inputs(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]
     return batch.flat("obs"), batch.flat("env_act"), batch.flat("next_obs")
 
 
+COLUMNS = [
+    "epoch", "env_steps", "student_env_steps", "wall_time_s", "teacher_return",
+    "student_return", "teacher_surprise", "student_surprise", "eta_teacher", "eta_student",
+    "success_rate", "student_success_rate", "intrinsic_reward", "bc_loss", "policy_kl",
+    "value_loss", "teacher_episodes",
+]  # fmt: skip
+
+
+class TeachingLoop:
+    """The state of one run, advanced one epoch at a time by :meth:`epoch`.
+
+    :func:`run` is a loop over this; chapters use it directly to look at the
+    agents between epochs. Attributes: ``teacher`` (a
+    :class:`~surprise_lib.agent.PolicyLearner`), ``student`` (the Student's
+    policy, or None), ``teacher_model`` and ``student_model`` (the dynamics
+    models, or None), ``last_batch`` and ``last_student_batch`` (the latest
+    :class:`~surprise_lib.rollout.Batch` of each), ``rows`` (the history so far).
+
+    Set torch's thread count yourself when using the class directly
+    (:func:`run` sets ``cfg.torch_threads``).
+    """
+
+    def __init__(self, cfg: TeachingConfig) -> None:
+        if not isinstance(cfg, TeachingConfig):
+            raise TypeError(f"cfg must be a TeachingConfig, got {type(cfg).__name__}")
+        self.cfg = cfg
+        self._start = time.perf_counter()
+        torch.manual_seed(cfg.seed)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        env_id, teacher_kwargs, student_kwargs = experiment_envs(cfg.experiment)
+        self.steps_per_env = cfg.batch_size // cfg.num_envs
+
+        teacher_envs = make_vec_env(env_id, cfg.num_envs, **teacher_kwargs)
+        obs_space = teacher_envs.single_observation_space
+        act_space = teacher_envs.single_action_space
+        self.teacher_sampler = Sampler(teacher_envs, seed=cfg.seed * 1000)
+        self.teacher = PolicyLearner(
+            obs_space,
+            act_space,
+            algorithm="ppo" if cfg.method == "ppo" else "trpo",
+            policy_hidden=cfg.teacher_hidden,
+            value_hidden=cfg.value_hidden,
+            gamma=cfg.gamma,
+            gae_lambda=cfg.gae_lambda,
+            max_kl=cfg.max_kl,
+            cg_iterations=cfg.cg_iterations,
+            backtrack_ratio=cfg.backtrack_ratio,
+            max_backtracks=cfg.max_backtracks,
+            value_lr=cfg.value_lr,
+            value_epochs=cfg.value_epochs,
+            value_minibatch=cfg.value_minibatch,
+            ppo_lr=cfg.ppo_lr,
+            ppo_clip=cfg.ppo_clip,
+            ppo_epochs=cfg.ppo_epochs,
+            ppo_minibatch=cfg.ppo_minibatch,
+            generator=self.generator,
+        )
+        self.teacher_model = self.student_model = self.student = None
+        self.student_sampler = self.bc_optimizer = None
+        self.last_batch = self.last_student_batch = None
+        if cfg.has_student:
+            self.teacher_model = _dynamics(cfg, obs_space, act_space, seed=cfg.seed * 1000 + 1)
+            self.student_model = _dynamics(cfg, obs_space, act_space, seed=cfg.seed * 1000 + 2)
+            student_envs = make_vec_env(env_id, cfg.num_envs, **student_kwargs)
+            if (
+                student_envs.single_observation_space != obs_space
+                or student_envs.single_action_space != act_space
+            ):
+                raise ValueError(
+                    f"Teacher and Student spaces differ in {cfg.experiment!r}: "
+                    f"{obs_space}/{act_space} vs "
+                    f"{student_envs.single_observation_space}/{student_envs.single_action_space}"
+                )
+            self.student_sampler = Sampler(student_envs, seed=cfg.seed * 1000 + 500)
+            self.student = make_policy(obs_space, act_space, cfg.student_hidden)
+            self.bc_optimizer = torch.optim.Adam(
+                self.student.parameters(), lr=cfg.bc_lr, fused=True
+            )
+        self.eta_student = cfg.eta0_student
+        self.student_fitted = False
+        self.rows: list[dict[str, float]] = []
+
+    def epoch(self) -> dict[str, float]:
+        """Run one epoch of the algorithm; returns (and records) its row."""
+        cfg, nan = self.cfg, float("nan")
+        batch = self.teacher_sampler.collect(self.teacher.policy, self.steps_per_env)
+        self.last_batch = batch
+        row: dict[str, float] = {
+            "epoch": len(self.rows),
+            "env_steps": self.teacher_sampler.total_steps,
+            "teacher_return": _mean(batch.episode_returns),
+            "success_rate": _mean([float(s) for s in batch.episode_success]),
+            "teacher_episodes": len(batch.episode_returns),
+        }
+        intrinsic = None
+        if cfg.has_student:
+            obs, act, next_obs = _fit_inputs(batch)
+            self.teacher_model.fit(obs, act, next_obs)
+            eta_teacher = surprise_weight(cfg.eta0_teacher, batch.reward, absolute=cfg.eta_uses_abs)
+            with torch.no_grad():
+                surprise_t = teacher_surprise(self.teacher_model, obs, act, next_obs)
+                # Before the Student's model has seen any data its KL is noise: leave it out.
+                surprise_s = (
+                    student_surprise(
+                        self.teacher_model, self.student_model, obs, act, n_samples=cfg.kl_samples
+                    )
+                    if self.student_fitted
+                    else torch.zeros_like(surprise_t)
+                )
+            intrinsic = eta_teacher * surprise_t - self.eta_student * surprise_s
+            intrinsic = intrinsic.reshape(batch.reward.shape)
+            row.update(
+                teacher_surprise=surprise_t.mean().item(),
+                student_surprise=surprise_s.mean().item() if self.student_fitted else nan,
+                eta_teacher=eta_teacher,
+                eta_student=self.eta_student,
+                intrinsic_reward=intrinsic.mean().item(),
+            )
+        stats = self.teacher.update(batch, intrinsic)
+        row["policy_kl"] = stats.get("policy_kl", nan)
+        row["value_loss"] = stats["value_loss"]
+
+        if cfg.has_student:
+            losses = behaviour_clone(
+                self.student,
+                self.bc_optimizer,
+                batch.flat("obs"),
+                batch.flat("act"),
+                minibatches=cfg.bc_minibatches,
+                epochs=cfg.bc_epochs,
+                generator=self.generator,
+            )
+            student_batch = self.student_sampler.collect(self.student, self.steps_per_env)
+            self.last_student_batch = student_batch
+            self.student_model.fit(*_fit_inputs(student_batch))
+            self.student_fitted = True
+            self.eta_student = surprise_weight(
+                cfg.eta0_student, student_batch.reward, absolute=cfg.eta_uses_abs
+            )
+            row.update(
+                bc_loss=losses[-1],
+                student_return=_mean(student_batch.episode_returns),
+                student_success_rate=_mean([float(s) for s in student_batch.episode_success]),
+                student_env_steps=self.student_sampler.total_steps,
+            )
+        row["wall_time_s"] = time.perf_counter() - self._start
+        self.rows.append(row)
+        return row
+
+    def history(self) -> pd.DataFrame:
+        """The rows so far as a table with the columns of :func:`run`."""
+        return pd.DataFrame(self.rows).reindex(columns=COLUMNS)
+
+
 def run(cfg: TeachingConfig, progress: bool = True) -> pd.DataFrame:
     """Train for ``cfg.epochs`` epochs; one row of the returned table per epoch.
 
@@ -288,144 +442,26 @@ def run(cfg: TeachingConfig, progress: bool = True) -> pd.DataFrame:
     from the Teacher's model to the Student's over the Teacher's batch),
     ``eta_teacher``, ``eta_student``, ``success_rate`` (share of the Teacher's
     episodes that earned any reward), ``student_success_rate``,
-    ``intrinsic_reward``, ``bc_loss``, ``policy_kl``, ``value_loss``.
-    Columns that a method does not have are NaN.
+    ``intrinsic_reward``, ``bc_loss``, ``policy_kl``, ``value_loss``,
+    ``teacher_episodes``. Columns that a method does not have are NaN.
+
+    ``progress`` shows a tqdm bar (notebook or terminal, detected).
     """
     if not isinstance(cfg, TeachingConfig):
         raise TypeError(f"cfg must be a TeachingConfig, got {type(cfg).__name__}")
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(cfg.torch_threads)
     try:
-        return _run(cfg, progress)
+        loop = TeachingLoop(cfg)
+        desc = f"{cfg.experiment}/{cfg.method}/seed {cfg.seed}"
+        with tqdm(total=cfg.epochs, desc=desc, disable=not progress, leave=False) as bar:
+            for _ in range(cfg.epochs):
+                row = loop.epoch()
+                bar.update()
+                bar.set_postfix(
+                    T=f"{row['teacher_return']:.1f}",
+                    S=f"{row.get('student_return', float('nan')):.1f}",
+                )
+        return loop.history()
     finally:
         torch.set_num_threads(previous_threads)
-
-
-def _run(cfg: TeachingConfig, progress: bool) -> pd.DataFrame:
-    start = time.perf_counter()
-    torch.manual_seed(cfg.seed)
-    generator = torch.Generator().manual_seed(cfg.seed)
-    env_id, teacher_kwargs, student_kwargs = experiment_envs(cfg.experiment)
-    steps_per_env = cfg.batch_size // cfg.num_envs
-
-    teacher_envs = make_vec_env(env_id, cfg.num_envs, **teacher_kwargs)
-    obs_space, act_space = teacher_envs.single_observation_space, teacher_envs.single_action_space
-    teacher_sampler = Sampler(teacher_envs, seed=cfg.seed * 1000)
-    teacher = PolicyLearner(
-        obs_space,
-        act_space,
-        algorithm="ppo" if cfg.method == "ppo" else "trpo",
-        policy_hidden=cfg.teacher_hidden,
-        value_hidden=cfg.value_hidden,
-        gamma=cfg.gamma,
-        gae_lambda=cfg.gae_lambda,
-        max_kl=cfg.max_kl,
-        cg_iterations=cfg.cg_iterations,
-        backtrack_ratio=cfg.backtrack_ratio,
-        max_backtracks=cfg.max_backtracks,
-        value_lr=cfg.value_lr,
-        value_epochs=cfg.value_epochs,
-        value_minibatch=cfg.value_minibatch,
-        ppo_lr=cfg.ppo_lr,
-        ppo_clip=cfg.ppo_clip,
-        ppo_epochs=cfg.ppo_epochs,
-        ppo_minibatch=cfg.ppo_minibatch,
-        generator=generator,
-    )
-    teacher_model = student_model = student = student_sampler = bc_optimizer = None
-    if cfg.has_student:
-        teacher_model = _dynamics(cfg, obs_space, act_space, seed=cfg.seed * 1000 + 1)
-        student_model = _dynamics(cfg, obs_space, act_space, seed=cfg.seed * 1000 + 2)
-        student_envs = make_vec_env(env_id, cfg.num_envs, **student_kwargs)
-        if (
-            student_envs.single_observation_space != obs_space
-            or student_envs.single_action_space != act_space
-        ):
-            raise ValueError(
-                f"Teacher and Student spaces differ in {cfg.experiment!r}: "
-                f"{obs_space}/{act_space} vs "
-                f"{student_envs.single_observation_space}/{student_envs.single_action_space}"
-            )
-        student_sampler = Sampler(student_envs, seed=cfg.seed * 1000 + 500)
-        student = make_policy(obs_space, act_space, cfg.student_hidden)
-        bc_optimizer = torch.optim.Adam(student.parameters(), lr=cfg.bc_lr, fused=True)
-
-    eta_student = cfg.eta0_student
-    student_fitted = False
-    rows = []
-    nan = float("nan")
-    bar = tqdm(range(cfg.epochs), desc=f"{cfg.experiment}/{cfg.method}/seed {cfg.seed}",
-               disable=not progress, leave=False)  # fmt: skip
-    for epoch in bar:
-        batch = teacher_sampler.collect(teacher.policy, steps_per_env)
-        row: dict[str, float] = {
-            "epoch": epoch,
-            "env_steps": teacher_sampler.total_steps,
-            "teacher_return": _mean(batch.episode_returns),
-            "success_rate": _mean([float(s) for s in batch.episode_success]),
-            "teacher_episodes": len(batch.episode_returns),
-        }
-        intrinsic = None
-        if cfg.has_student:
-            obs, act, next_obs = _fit_inputs(batch)
-            teacher_model.fit(obs, act, next_obs)
-            eta_teacher = surprise_weight(cfg.eta0_teacher, batch.reward, absolute=cfg.eta_uses_abs)
-            with torch.no_grad():
-                surprise_t = teacher_surprise(teacher_model, obs, act, next_obs)
-                # Before the Student's model has seen any data its KL is noise: leave it out.
-                surprise_s = (
-                    student_surprise(
-                        teacher_model, student_model, obs, act, n_samples=cfg.kl_samples
-                    )
-                    if student_fitted
-                    else torch.zeros_like(surprise_t)
-                )
-            intrinsic = (eta_teacher * surprise_t - eta_student * surprise_s).reshape(
-                batch.reward.shape
-            )
-            row.update(
-                teacher_surprise=surprise_t.mean().item(),
-                student_surprise=surprise_s.mean().item() if student_fitted else nan,
-                eta_teacher=eta_teacher,
-                eta_student=eta_student,
-                intrinsic_reward=intrinsic.mean().item(),
-            )
-        stats = teacher.update(batch, intrinsic)
-        row["policy_kl"] = stats.get("policy_kl", nan)
-        row["value_loss"] = stats["value_loss"]
-
-        if cfg.has_student:
-            losses = behaviour_clone(
-                student,
-                bc_optimizer,
-                batch.flat("obs"),
-                batch.flat("act"),
-                minibatches=cfg.bc_minibatches,
-                epochs=cfg.bc_epochs,
-                generator=generator,
-            )
-            student_batch = student_sampler.collect(student, steps_per_env)
-            student_model.fit(*_fit_inputs(student_batch))
-            student_fitted = True
-            eta_student = surprise_weight(
-                cfg.eta0_student, student_batch.reward, absolute=cfg.eta_uses_abs
-            )
-            row.update(
-                bc_loss=losses[-1],
-                student_return=_mean(student_batch.episode_returns),
-                student_success_rate=_mean([float(s) for s in student_batch.episode_success]),
-                student_env_steps=student_sampler.total_steps,
-            )
-        row["wall_time_s"] = time.perf_counter() - start
-        rows.append(row)
-        if progress:
-            bar.set_postfix(
-                T=f"{row['teacher_return']:.1f}", S=f"{row.get('student_return', nan):.1f}"
-            )
-    columns = [
-        "epoch", "env_steps", "student_env_steps", "wall_time_s", "teacher_return",
-        "student_return", "teacher_surprise", "student_surprise", "eta_teacher", "eta_student",
-        "success_rate", "student_success_rate", "intrinsic_reward", "bc_loss", "policy_kl",
-        "value_loss", "teacher_episodes",
-    ]  # fmt: skip
-    return pd.DataFrame(rows).reindex(columns=columns)
