@@ -1,0 +1,178 @@
+"""The two surprises of the paper, their weights, and the Teacher's shaped reward.
+
+- Teacher surprise: how unlikely the Teacher's own model found what actually
+  happened, ``-log P_phiT(s' | s, a)``. It is the cross-entropy between the
+  true transition law and the model; the true law's entropy, the other half of
+  the KL divergence, is dropped because in a deterministic environment it is
+  the same at every state-action pair.
+- Student surprise: how far the Student's model is from the Teacher's at the
+  same state-action pair, ``KL(P_phiT(. | s, a) || P_phiS(. | s, a))``. Both
+  models are diagonal Gaussians, so the KL has a closed form; the authors'
+  code estimates it from one sample instead, available here as ``n_samples``.
+- The weights ``eta = eta0 / max(1, mean extrinsic reward per step)`` shrink
+  the intrinsic reward once the task reward starts to flow.
+
+All functions take a batch of N transitions and return (N,) tensors with no
+gradient attached: they are rewards, not losses.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+from torch.distributions import kl_divergence
+
+from surprise_lib.dynamics import GaussianDynamics
+
+__all__ = ["shaped_reward", "student_surprise", "surprise_weight", "teacher_surprise"]
+
+
+def teacher_surprise(teacher: GaussianDynamics, obs: Any, act: Any, next_obs: Any) -> torch.Tensor:
+    """``-log P_phiT(next_obs | obs, act)`` for each transition, in nats, shape (N,).
+
+    ``obs``/``next_obs`` are (N, obs_dim) and ``act`` as the model expects.
+    """
+    with torch.no_grad():
+        return teacher.nll(obs, act, next_obs)
+
+
+def student_surprise(
+    teacher: GaussianDynamics,
+    student: GaussianDynamics,
+    obs: Any,
+    act: Any,
+    n_samples: int | None = None,
+) -> torch.Tensor:
+    """``KL(P_phiT(. | obs, act) || P_phiS(. | obs, act))`` for each pair, in nats, shape (N,).
+
+    Args:
+        teacher, student: models over the same observation and action spaces.
+        obs, act: (N, obs_dim) observations and the actions taken there.
+        n_samples: ``None`` (default) gives the exact closed-form KL of the two
+            diagonal Gaussians. An integer k >= 1 gives instead the Monte-Carlo
+            estimate ``mean_k [log P_T(x_k) - log P_S(x_k)]`` with ``x_k ~ P_T``
+            drawn from torch's global generator; k = 1 is the authors' estimator.
+            It is unbiased but noisy and can be negative.
+
+    Raises:
+        ValueError: if the two models describe different spaces, or ``n_samples``
+            is not a positive integer.
+    """
+    _check_same_spaces(teacher, student)
+    if n_samples is not None and (
+        isinstance(n_samples, bool) or not isinstance(n_samples, int | np.integer) or n_samples < 1
+    ):
+        raise ValueError(f"n_samples must be None (exact KL) or an integer >= 1, got {n_samples!r}")
+    with torch.no_grad():
+        p_teacher = teacher(obs, act)
+        p_student = student(obs, act)
+        if n_samples is None:
+            return kl_divergence(p_teacher, p_student)
+        x = p_teacher.sample((int(n_samples),))  # (k, N, obs_dim)
+        return (p_teacher.log_prob(x) - p_student.log_prob(x)).mean(dim=0)
+
+
+def surprise_weight(eta0: float, extrinsic_rewards: Any, *, absolute: bool = False) -> float:
+    """``eta0 / max(1, mean(extrinsic_rewards))``, the weight of a surprise term.
+
+    Args:
+        eta0: the base weight, a finite number >= 0 (the paper's eta_0).
+        extrinsic_rewards: the per-step extrinsic rewards of one batch (any
+            shape, at least one value).
+        absolute: average ``|r|`` instead of ``r``, as the authors' code does.
+            The paper's tasks have rewards >= 0, where the two agree.
+
+    Raises:
+        ValueError: for a negative or non-finite ``eta0``, or rewards that are
+            empty or not finite.
+    """
+    eta0 = _check_eta("eta0", eta0)
+    r = np.asarray(
+        extrinsic_rewards.detach().cpu()
+        if torch.is_tensor(extrinsic_rewards)
+        else extrinsic_rewards,
+        dtype=np.float64,
+    )
+    if r.size == 0:
+        raise ValueError("extrinsic_rewards is empty; eta needs at least one reward")
+    if not np.isfinite(r).all():
+        raise ValueError("extrinsic_rewards contains NaN or inf")
+    mean = float(np.abs(r).mean() if absolute else r.mean())
+    return eta0 / max(1.0, mean)
+
+
+def shaped_reward(
+    teacher: GaussianDynamics,
+    student: GaussianDynamics | None,
+    obs: Any,
+    act: Any,
+    next_obs: Any,
+    extrinsic_rewards: Any,
+    *,
+    eta_teacher: float,
+    eta_student: float,
+    n_samples: int | None = None,
+) -> torch.Tensor:
+    """The Teacher's reward ``r_e + eta_T * teacher surprise - eta_S * student surprise``, (N,).
+
+    Args:
+        teacher, student: the two dynamics models. ``student`` may be ``None``
+            when ``eta_student`` is 0 (the surprise-maximisation baseline).
+        obs, act, next_obs: the Teacher's batch of N transitions.
+        extrinsic_rewards: (N,) environment rewards of those transitions.
+        eta_teacher, eta_student: the weights, usually from :func:`surprise_weight`.
+        n_samples: passed to :func:`student_surprise` (``None``: exact KL).
+
+    Raises:
+        ValueError: for negative weights, rewards of the wrong shape, a missing
+            Student with a non-zero weight, or models over different spaces.
+    """
+    eta_teacher = _check_eta("eta_teacher", eta_teacher)
+    eta_student = _check_eta("eta_student", eta_student)
+    r_e = torch.as_tensor(
+        np.asarray(extrinsic_rewards)
+        if not torch.is_tensor(extrinsic_rewards)
+        else extrinsic_rewards,
+        dtype=torch.float32,
+    )
+    if student is None and eta_student != 0.0:
+        raise ValueError("student is None but eta_student is not 0; pass the Student's model")
+    if student is not None:
+        _check_same_spaces(teacher, student)
+    surprise_t = teacher_surprise(teacher, obs, act, next_obs)
+    if r_e.shape != surprise_t.shape:
+        raise ValueError(
+            f"extrinsic_rewards must have shape ({len(surprise_t)},), got {tuple(r_e.shape)}"
+        )
+    if not torch.isfinite(r_e).all():
+        raise ValueError("extrinsic_rewards contains NaN or inf")
+    reward = r_e + eta_teacher * surprise_t
+    if student is not None and eta_student != 0.0:
+        reward = reward - eta_student * student_surprise(
+            teacher, student, obs, act, n_samples=n_samples
+        )
+    return reward
+
+
+def _check_eta(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return value
+
+
+def _check_same_spaces(teacher: GaussianDynamics, student: GaussianDynamics) -> None:
+    """Surprise compares two models at the same (s, a): their spaces must match."""
+    t = (teacher.obs_dim, teacher.act_dim, teacher.discrete_actions)
+    s = (student.obs_dim, student.act_dim, student.discrete_actions)
+    if t != s:
+        raise ValueError(
+            "Teacher and Student models must share observation and action spaces: "
+            f"Teacher has obs_dim={t[0]}, act_dim={t[1]}, discrete_actions={t[2]}; "
+            f"Student has obs_dim={s[0]}, act_dim={s[1]}, discrete_actions={s[2]}"
+        )

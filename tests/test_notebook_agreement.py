@@ -1,0 +1,98 @@
+"""The simplified functions that chapters 2 and 3 write out by hand agree with
+the library's versions.
+
+Each chapter tags the cells holding such functions with ``simplified``. This
+test runs exactly those cells (no other cell of the notebook) and compares
+what they define with `surprise_lib`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import nbformat
+import numpy as np
+import pytest
+import torch
+
+from surprise_lib import surprise
+from surprise_lib.dynamics import GaussianDynamics, gaussian_nll, soft_clamp
+
+torch.set_num_threads(1)
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+
+
+def simplified(notebook: str) -> dict:
+    """Run the notebook's cells tagged `simplified` and return what they define."""
+    nb = nbformat.read(NOTEBOOKS / notebook, as_version=4)
+    namespace = {"math": math, "np": np, "torch": torch}
+    cells = [c for c in nb.cells if "simplified" in c.metadata.get("tags", [])]
+    assert cells, f"{notebook} has no cell tagged 'simplified'"
+    for cell in cells:
+        exec(compile(cell.source, f"{notebook}:simplified", "exec"), namespace)
+    return namespace
+
+
+@pytest.fixture(scope="module")
+def chapter2():
+    return simplified("02_dynamics.ipynb")
+
+
+@pytest.fixture(scope="module")
+def chapter3():
+    return simplified("03_surprise.ipynb")
+
+
+def test_chapter2_nll_by_hand_matches_library(chapter2):
+    """nll_by_hand equals gaussian_nll on random inputs (rel. 1e-5)."""
+    g = torch.Generator().manual_seed(0)
+    mean, log_var, target = (torch.randn(200, 3, generator=g) * 2 for _ in range(3))
+    torch.testing.assert_close(
+        chapter2["nll_by_hand"](mean, log_var, target),
+        gaussian_nll(mean, log_var, target),
+        rtol=1e-5,
+        atol=1e-5,
+    )
+
+
+def test_chapter2_soft_bound_matches_library(chapter2):
+    """soft_bound equals soft_clamp for outputs far below, inside and far above the bounds."""
+    raw = torch.linspace(-50, 50, 1001, dtype=torch.float64)
+    for low, high in [(-10.0, 0.5), (-2.0, 2.0)]:
+        torch.testing.assert_close(
+            chapter2["soft_bound"](raw, low, high), soft_clamp(raw, low, high), rtol=0, atol=0
+        )
+
+
+def test_chapter3_kl_by_hand_matches_library(chapter3):
+    """kl_by_hand on two models' means and stds equals student_surprise (rel. 1e-5)."""
+    g = torch.Generator().manual_seed(1)
+    obs = torch.randn(300, 2, generator=g)
+    act = torch.rand(300, 1, generator=g) * 2 - 1
+    models = []
+    for seed, scale in [(0, 0.1), (1, 0.4)]:
+        m = GaussianDynamics(2, 1, (16, 16), seed=seed, lr=1e-3)
+        m.fit(obs, act, obs + scale * act + 0.05 * torch.randn(300, 2, generator=g), n_steps=20)
+        models.append(m)
+    teacher, student = models
+    with torch.no_grad():
+        p, q = teacher(obs, act), student(obs, act)
+    torch.testing.assert_close(
+        chapter3["kl_by_hand"](p.mean, p.stddev, q.mean, q.stddev),
+        surprise.student_surprise(teacher, student, obs, act),
+        rtol=1e-5,
+        atol=1e-6,
+    )
+
+
+@pytest.mark.parametrize(
+    ("eta0", "rewards"),
+    [(0.01, np.zeros(10)), (0.01, np.r_[np.full(20, 100.0), np.zeros(980)]), (0.05, [3.0, 5.0])],
+)
+def test_chapter3_eta_by_hand_matches_library(chapter3, eta0, rewards):
+    """eta_by_hand equals surprise_weight (rel. 1e-12)."""
+    assert chapter3["eta_by_hand"](eta0, rewards) == pytest.approx(
+        surprise.surprise_weight(eta0, rewards), rel=1e-12
+    )
