@@ -1,0 +1,17 @@
+# Table of contents (Jupyter Book 1, jb-book format). Paths are relative to the
+# repository root, which is the book's source root.
+format: jb-book
+root: book/intro
+parts:
+  - caption: Chapters
+    numbered: true
+    chapters:
+      - file: notebooks/01_sparse_rewards
+      - file: notebooks/02_dynamics
+      - file: notebooks/03_surprise
+      # Each further chapter is one line here, in the order of the chapter plan
+      # (book/intro.md).
+  - caption: Appendix
+    chapters:
+      - file: book/fidelity
+      - file: book/references

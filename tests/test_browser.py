@@ -1,0 +1,202 @@
+"""A real browser reads the built site from disk, with no network.
+
+Headless Debian chromium, driven by Playwright's Python package, opens the
+``file://`` pages of the build shared with ``test_book.py`` and checks what a
+reader sees: headings, loaded images, rendered equations, working navigation
+and widgets, and that no page asked for anything it could not have.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
+from playwright.sync_api import sync_playwright
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+INTRO = "book/intro.html"
+CHAPTER_1 = "notebooks/01_sparse_rewards.html"
+TIMEOUT_MS = 30_000
+IDLE_MS = 5_000
+LOCAL_SCHEMES = ("file:", "data:", "blob:", "about:")
+
+
+@dataclass
+class Traffic:
+    """Everything a page did that a reader offline would trip over."""
+
+    failed: list[str] = field(default_factory=list)
+    remote: list[str] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+
+    def problems(self) -> list[str]:
+        return (
+            [f"failed request: {x}" for x in self.failed]
+            + [f"non-local request: {x}" for x in self.remote]
+            + [f"page error: {x}" for x in self.errors]
+        )
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[object]:
+    if not CHROMIUM.exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"{CHROMIUM} is missing; CI must install Debian's chromium")
+        pytest.skip(f"{CHROMIUM} is missing (apt-get install chromium); browser tests skipped")
+
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(
+            executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True
+        )
+        yield browser
+        browser.close()
+
+
+@pytest.fixture()
+def open_page(browser, book_html: Path):
+    """Open a page of the built site; yields (page, traffic) and checks the traffic."""
+    context = browser.new_context(viewport={"width": 1280, "height": 900})
+    traffic = Traffic()
+
+    def on_request(request) -> None:
+        if not request.url.startswith(LOCAL_SCHEMES):
+            traffic.remote.append(request.url)
+
+    def on_response(response) -> None:
+        if response.status >= 400:
+            traffic.failed.append(f"{response.status} {response.url}")
+
+    def on_failed(request) -> None:
+        traffic.failed.append(f"{request.url} ({request.failure})")
+
+    # Nothing may leave the machine: abort every non-local request (and record it).
+    context.route(lambda url: not url.startswith(LOCAL_SCHEMES), lambda route: route.abort())
+    context.on("request", on_request)
+    context.on("response", on_response)
+    context.on("requestfailed", on_failed)
+
+    def opener(relative: str):
+        path = book_html / relative
+        assert path.exists(), f"{relative} was not built"
+        page = context.new_page()
+        page.on("pageerror", lambda error: traffic.errors.append(str(error)))
+        page.set_default_timeout(TIMEOUT_MS)
+        page.goto(path.as_uri(), wait_until="load")
+        # Let scripts started by the load (MathJax, widgets) fetch what they need.
+        # Playwright's idle detection can miss the end of a request served from
+        # the memory cache, so a page that never looks idle is not an error; the
+        # tests wait for what they check explicitly.
+        try:
+            page.wait_for_load_state("networkidle", timeout=IDLE_MS)
+        except PlaywrightTimeout:
+            pass
+        return page
+
+    yield opener, traffic
+    if context.pages:
+        context.pages[-1].wait_for_timeout(200)  # late requests still get reported
+    context.close()
+    assert not traffic.problems(), "\n".join(traffic.problems())
+
+
+def heading(page) -> str:
+    return page.locator("main h1").first.inner_text().strip().rstrip("#").strip()
+
+
+def assert_images_loaded(page, minimum: int) -> None:
+    images = page.locator("main img")
+    count = images.count()
+    assert count >= minimum, f"expected at least {minimum} image(s), found {count}"
+    for i in range(count):
+        image = images.nth(i)
+        image.scroll_into_view_if_needed()
+        loaded = image.evaluate("img => img.decode().then(() => img.naturalWidth, () => 0)")
+        assert loaded > 0, f"image {image.get_attribute('src')} did not load"
+
+
+def test_intro_page(open_page) -> None:
+    opener, traffic = open_page
+    page = opener(INTRO)
+    assert "Balancing Surprise" in heading(page)
+    assert_images_loaded(page, minimum=1)
+    # MathJax typeset the equations (and hit no TeX error).
+    page.wait_for_selector("mjx-container", state="attached")
+    assert page.locator("mjx-container").count() >= 4
+    assert page.locator("mjx-merror").count() == 0, "MathJax reported a TeX error"
+
+
+def test_chapter_1_page(open_page) -> None:
+    opener, traffic = open_page
+    page = opener(CHAPTER_1)
+    assert heading(page), "chapter 1 has no heading"
+    assert "sparse" in heading(page).lower()
+    assert_images_loaded(page, minimum=1)
+
+
+def test_every_page_loads_cleanly(open_page, toc_files: list[str]) -> None:
+    """Each page of the toc has a heading and loads all its images, offline."""
+    opener, traffic = open_page
+    for page_name in toc_files:
+        page = opener(f"{page_name}.html")
+        assert heading(page), f"{page_name} has no heading"
+        assert_images_loaded(page, minimum=0)
+        page.close()
+
+
+def test_sidebar_navigates(open_page) -> None:
+    opener, traffic = open_page
+    page = opener(INTRO)
+    nav = page.locator("nav.bd-docs-nav")
+    hrefs = [a.get_attribute("href") for a in nav.locator("a").all()]
+    assert any(h and h.endswith("01_sparse_rewards.html") for h in hrefs), hrefs
+    assert any(h and h.endswith("fidelity.html") for h in hrefs), hrefs
+    assert any(h and h.endswith("references.html") for h in hrefs), hrefs
+
+    nav.locator("a[href$='01_sparse_rewards.html']").first.click()
+    page.wait_for_url("**/notebooks/01_sparse_rewards.html")
+    page.wait_for_load_state("load")
+    assert "sparse" in heading(page).lower()
+
+    # ... and back to the appendix from the chapter.
+    page.locator("nav.bd-docs-nav a[href$='fidelity.html']").first.click()
+    page.wait_for_url("**/book/fidelity.html")
+    assert "Fidelity" in heading(page)
+
+
+def test_embedded_widgets_render(open_page, book_html: Path) -> None:
+    """Every page that embeds ipywidgets state shows the widgets, offline."""
+    pages = sorted(
+        path.relative_to(book_html).as_posix()
+        for path in book_html.rglob("*.html")
+        if "application/vnd.jupyter.widget-state+json" in path.read_text(encoding="utf8")
+    )
+    if not pages:
+        pytest.skip("no page of the book embeds widgets yet")
+    opener, traffic = open_page
+    for relative in pages:
+        page = opener(relative)
+        views = page.locator("script[type='application/vnd.jupyter.widget-view+json']")
+        expected = views.count()
+        assert expected > 0, f"{relative}: widget state but no widget view"
+        # The HTML manager puts a rendered view before each view script.
+        page.wait_for_function(
+            "n => document.querySelectorAll('.widget-subarea > .jupyter-widgets').length >= n",
+            arg=expected,
+        )
+        errors = page.locator(".jupyter-widgets-error-widget, .widget-error")
+        assert errors.count() == 0, f"{relative}: a widget failed to render"

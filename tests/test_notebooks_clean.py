@@ -1,0 +1,39 @@
+"""Committed notebooks carry no outputs: the book and nbmake produce them."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import nbformat
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def committed_notebooks() -> list[Path]:
+    """The notebooks git tracks under notebooks/ (all on disk outside a git checkout)."""
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "--", "notebooks/*.ipynb"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        return sorted((REPO / "notebooks").glob("*.ipynb"))
+    return sorted(REPO / name for name in listed if (REPO / name).exists())
+
+
+@pytest.mark.parametrize("path", committed_notebooks(), ids=lambda p: p.name)
+def test_notebook_is_stripped(path: Path) -> None:
+    nb = nbformat.read(path, as_version=4)
+    nbformat.validate(nb)
+    dirty = [
+        f"cell {i}: {len(cell.outputs)} output(s), execution count {cell.execution_count}"
+        for i, cell in enumerate(nb.cells)
+        if cell.cell_type == "code" and (cell.outputs or cell.execution_count is not None)
+    ]
+    assert not dirty, f"{path.name} has outputs; clear them before committing:\n" + "\n".join(dirty)
+    assert "widgets" not in nb.metadata, f"{path.name} stores widget state; clear it"
