@@ -204,8 +204,10 @@ def test_halfcheetah_head_angle_limit_terminates():
 # -- common behaviour ------------------------------------------------------------
 
 
+@pytest.mark.filterwarnings("ignore:.*Box observation space m.* value is .?infinity")
 @pytest.mark.parametrize("env_id", ALL_IDS)
 def test_env_checker_passes(env_id):
+    # Velocities are unbounded, so the checker's warning about infinite bounds is expected.
     check_env(gym.make(env_id).unwrapped, skip_render_check=True)
 
 
