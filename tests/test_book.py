@@ -29,6 +29,8 @@ HEADINGS = {
     "book/fidelity": "Fidelity notes",
     "book/references": "References",
     "notebooks/01_sparse_rewards": "Sparse reward",
+    "notebooks/02_dynamics": "Learning the dynamics",
+    "notebooks/03_surprise": "Surprise",
 }
 
 # Anything a page would fetch from another host: scheme-relative or absolute URLs.
