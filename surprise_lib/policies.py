@@ -10,7 +10,7 @@ writing a density by hand.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -28,6 +28,35 @@ def mlp(sizes: Sequence[int], activation: type[nn.Module] = nn.Tanh) -> nn.Seque
         if i < len(sizes) - 2:
             layers.append(activation())
     return nn.Sequential(*layers)
+
+
+def numpy_mlp(net: nn.Sequential) -> Callable[[np.ndarray], np.ndarray]:
+    """A numpy copy of a Linear/Tanh MLP's forward pass (weights frozen now).
+
+    Collecting a batch calls the policy once per step on a handful of rows,
+    where torch's per-call overhead is several times the arithmetic; a numpy
+    forward pass of the same weights costs a fraction of it. The result equals
+    the torch forward pass up to float32 rounding.
+    """
+    layers = []
+    for module in net:
+        if isinstance(module, nn.Linear):
+            weight = module.weight.detach().numpy().T.copy()
+            layers.append((weight, module.bias.detach().numpy().copy(), False))
+        elif isinstance(module, nn.Tanh):
+            weight, bias, _ = layers[-1]
+            layers[-1] = (weight, bias, True)
+        else:
+            raise TypeError(f"numpy_mlp supports Linear and Tanh layers, got {module}")
+
+    def forward(x: np.ndarray) -> np.ndarray:
+        for weight, bias, tanh in layers:
+            x = x @ weight + bias
+            if tanh:
+                np.tanh(x, out=x)
+        return x
+
+    return forward
 
 
 class GaussianPolicy(nn.Module):
@@ -65,6 +94,18 @@ class GaussianPolicy(nn.Module):
         mean = self.mean_net(obs)
         return mean + self.log_std.exp() * torch.randn_like(mean)
 
+    def numpy_sampler(self, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
+        """``obs (N, obs_dim) float32 -> actions (N, act_dim)`` drawn in numpy with
+        the current weights; the rollout's fast path (see :func:`numpy_mlp`)."""
+        mean = numpy_mlp(self.mean_net)
+        std = self.log_std.detach().exp().numpy().copy()
+
+        def sample(obs: np.ndarray) -> np.ndarray:
+            mu = mean(obs)
+            return (mu + std * rng.standard_normal(mu.shape, dtype=np.float32)).astype(np.float32)
+
+        return sample
+
 
 class CategoricalPolicy(nn.Module):
     """pi(a|s) = Categorical(softmax(logits(s))), logits a tanh MLP."""
@@ -84,6 +125,20 @@ class CategoricalPolicy(nn.Module):
         """Draw actions (the rollout's hot path); the same law as ``self(obs).sample()``."""
         probs = torch.softmax(self.logits_net(obs), dim=-1)
         return torch.multinomial(probs, 1).squeeze(-1)
+
+    def numpy_sampler(self, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
+        """``obs (N, obs_dim) float32 -> integer actions (N,)`` drawn in numpy by
+        inverting the cumulative probabilities (see :func:`numpy_mlp`)."""
+        logits_fn = numpy_mlp(self.logits_net)
+
+        def sample(obs: np.ndarray) -> np.ndarray:
+            logits = logits_fn(obs)
+            probs = np.exp(logits - logits.max(axis=1, keepdims=True))
+            cdf = np.cumsum(probs, axis=1)
+            u = rng.random((len(obs), 1)) * cdf[:, -1:]
+            return np.minimum((u > cdf).sum(axis=1), logits.shape[1] - 1).astype(np.int64)
+
+        return sample
 
 
 class ValueFunction(nn.Module):

@@ -81,6 +81,8 @@ class Sampler:
 
     def __init__(self, envs: gym.vector.VectorEnv, seed: int | None = None) -> None:
         self.envs = envs
+        # Draws the actions of policies with a numpy fast path (see policies).
+        self.rng = np.random.default_rng(seed)
         n = envs.num_envs
         self._obs, _ = envs.reset(seed=seed)
         self._return = np.zeros(n)
@@ -111,14 +113,20 @@ class Sampler:
         done_buf = np.empty((steps_per_env, n), dtype=bool)
         returns, lengths, success = [], [], []
 
-        # Policies of this library have a fast ``sample``; any other callable
-        # returning a distribution works too.
-        draw = getattr(policy, "sample", None) or (lambda o: policy(o).sample())
+        # This library's policies sample in numpy (the weights are fixed for the
+        # whole batch); any other module returning a distribution works too.
+        if hasattr(policy, "numpy_sampler"):
+            draw = policy.numpy_sampler(self.rng)
+        else:
+
+            def draw(o: np.ndarray) -> np.ndarray:
+                with torch.no_grad():
+                    return policy(torch.from_numpy(o)).sample().numpy()
+
         obs = self._obs
         for t in range(steps_per_env):
             obs_buf[t] = obs
-            with torch.inference_mode():
-                act = draw(torch.from_numpy(obs_buf[t])).numpy()
+            act = draw(obs_buf[t])
             applied = env_action(act, act_space)
             next_obs, reward, terminated, truncated, _ = envs.step(applied)
             done = terminated | truncated

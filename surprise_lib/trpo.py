@@ -24,6 +24,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch.distributions import kl_divergence
 
@@ -51,13 +52,17 @@ def gae(
     the value function's regression targets.
     """
     not_terminal = (~terminated).to(rewards.dtype)
-    not_done = (~done).to(rewards.dtype)
     deltas = rewards + gamma * next_values * not_terminal - values
-    advantages = torch.zeros_like(rewards)
-    running = torch.zeros_like(rewards[0])
-    for t in range(rewards.shape[0] - 1, -1, -1):
-        running = deltas[t] + gamma * lam * not_done[t] * running
+    # The backward recursion runs in numpy: per step it touches only N numbers,
+    # where torch's per-call overhead would dominate.
+    deltas_np = deltas.detach().numpy()
+    carry = gamma * lam * (~done).numpy()
+    advantages = np.empty_like(deltas_np)
+    running = np.zeros_like(deltas_np[0])
+    for t in range(len(deltas_np) - 1, -1, -1):
+        running = deltas_np[t] + carry[t] * running
         advantages[t] = running
+    advantages = torch.from_numpy(advantages)
     return advantages, advantages + values
 
 
@@ -128,17 +133,16 @@ def trpo_step(
         old_dist = policy(obs)
         old_logp = old_dist.log_prob(act)
 
-    def surrogate() -> torch.Tensor:
-        # The objective is maximised; this returns it (not its negative).
-        ratio = torch.exp(policy(obs).log_prob(act) - old_logp)
-        return (ratio * advantages).mean()
-
-    objective = surrogate()
-    grad = torch.cat([g.reshape(-1) for g in torch.autograd.grad(objective, params)])
+    # One forward pass serves the surrogate and the KL (equal to old here).
+    dist = policy(obs)
+    objective = (torch.exp(dist.log_prob(act) - old_logp) * advantages).mean()
+    grad = torch.cat(
+        [g.reshape(-1) for g in torch.autograd.grad(objective, params, retain_graph=True)]
+    )
 
     # Fisher-vector products: differentiate (grad KL . v) once more. The KL's
     # gradient graph is built once and reused for every CG iteration.
-    kl = kl_divergence(old_dist, policy(obs)).mean()
+    kl = kl_divergence(old_dist, dist).mean()
     grad_kl = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
 
     def fisher_vector(v: torch.Tensor) -> torch.Tensor:
@@ -178,18 +182,19 @@ def fit_value_function(
     """Regress V(s) on the returns by minibatch Adam; returns the last epoch's
     mean squared error."""
     n = obs.shape[0]
-    loss_sum = 0.0
+    last_epoch = torch.zeros(())
     for _ in range(epochs):
         order = torch.randperm(n, generator=generator)
-        loss_sum = 0.0
-        for start in range(0, n, minibatch_size):
-            idx = order[start : start + minibatch_size]
-            loss = torch.nn.functional.mse_loss(value_fn(obs[idx]), returns[idx])
+        last_epoch = torch.zeros(())
+        for x, y in zip(
+            obs[order].split(minibatch_size), returns[order].split(minibatch_size), strict=True
+        ):
+            loss = torch.nn.functional.mse_loss(value_fn(x), y)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            loss_sum += loss.item() * len(idx)
-    return loss_sum / n
+            last_epoch += loss.detach() * len(x)
+    return last_epoch.item() / n
 
 
 def centre(advantages: torch.Tensor) -> torch.Tensor:

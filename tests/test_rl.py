@@ -198,3 +198,29 @@ def test_make_vec_env_uses_our_batched_env_only_for_our_ids():
         make_vec_env("surprise_lib/SparseMountainCar-v0", 2), SparseMountainCarVectorEnv
     )
     assert isinstance(make_vec_env("CartPole-v1", 2), gym.vector.SyncVectorEnv)
+
+
+def test_numpy_sampler_matches_the_torch_policy():
+    """The rollout's numpy fast path: the same forward pass (to float32
+    rounding) and actions with the policy's distribution."""
+    from surprise_lib.policies import numpy_mlp
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(20000, 3)).astype(np.float32)
+    gauss, cat = GaussianPolicy(3, 2, (16, 16)), CategoricalPolicy(3, 3, (16, 16))
+    with torch.no_grad():
+        gauss.log_std.fill_(-0.5)
+        torch.testing.assert_close(
+            torch.from_numpy(numpy_mlp(gauss.mean_net)(obs)), gauss.mean_net(torch.from_numpy(obs))
+        )
+        mean = gauss.mean_net(torch.from_numpy(obs)).numpy()
+        probs = cat(torch.from_numpy(obs)).probs.numpy()
+    draws = gauss.numpy_sampler(rng)(obs)
+    residual = (draws - mean) / np.exp(-0.5)
+    assert abs(residual.mean()) < 0.02 and abs(residual.std() - 1) < 0.02
+    actions = cat.numpy_sampler(rng)(obs)
+    assert actions.dtype == np.int64 and set(np.unique(actions)) <= {0, 1, 2}
+    # Frequencies of each action match the mean probabilities.
+    for k in range(3):
+        assert abs((actions == k).mean() - probs[:, k].mean()) < 0.01
