@@ -182,7 +182,8 @@ class CartPoleSwingUpVectorEnv(BatchedClassicEnv):
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs,):
             raise ValueError(f"actions must have shape ({self.num_envs},), got {actions.shape}")
-        if not np.issubdtype(actions.dtype, np.integer) or not np.isin(actions, (0, 1)).all():
+        # (min, max) rather than np.isin: this check runs on every step.
+        if not np.issubdtype(actions.dtype, np.integer) or actions.min() < 0 or actions.max() > 1:
             raise ValueError(f"actions must be integers 0 or 1, got {actions!r}")
         return actions
 
