@@ -9,6 +9,8 @@ parts:
       - file: notebooks/01_sparse_rewards
       - file: notebooks/02_dynamics
       - file: notebooks/03_surprise
+      - file: notebooks/04_trpo
+      - file: notebooks/05_exploring_by_surprise
       # Each further chapter is one line here, in the order of the chapter plan
       # (book/intro.md).
   - caption: Appendix

@@ -44,6 +44,7 @@ class PolicyLearner:
         cg_iterations: int = 10,
         backtrack_ratio: float = 0.8,
         max_backtracks: int = 15,
+        damping: float = 1e-5,
         value_lr: float = 2.5e-4,
         value_epochs: int = 10,
         value_minibatch: int = 64,
@@ -67,6 +68,7 @@ class PolicyLearner:
         self.gamma, self.gae_lambda = gamma, gae_lambda
         self.max_kl, self.cg_iterations = max_kl, cg_iterations
         self.backtrack_ratio, self.max_backtracks = backtrack_ratio, max_backtracks
+        self.damping = damping
         self.value_epochs, self.value_minibatch = value_epochs, value_minibatch
         self.ppo_clip, self.ppo_epochs, self.ppo_minibatch = ppo_clip, ppo_epochs, ppo_minibatch
         self.generator = generator
@@ -104,6 +106,7 @@ class PolicyLearner:
                 cg_iterations=self.cg_iterations,
                 backtrack_ratio=self.backtrack_ratio,
                 max_backtracks=self.max_backtracks,
+                damping=self.damping,
             )
             stats.update(policy_kl=step.kl, backtracks=step.backtracks, accepted=step.accepted)
         else:

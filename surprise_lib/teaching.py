@@ -139,6 +139,10 @@ class TeachingConfig:
     cg_iterations: int = field(default=10, metadata=_doc("TRPO conjugate-gradient iterations"))
     backtrack_ratio: float = field(default=0.8, metadata=_doc("TRPO line-search shrink factor"))
     max_backtracks: int = field(default=15, metadata=_doc("TRPO line-search steps"))
+    cg_damping: float = field(
+        default=1e-5,
+        metadata=_doc("added to the Fisher matrix's diagonal (garage 1e-5, sb3-contrib 0.1)"),
+    )
     value_lr: float = field(default=2.5e-4, metadata=_doc("value function Adam learning rate"))
     value_epochs: int = field(default=10, metadata=_doc("value function epochs per update"))
     value_minibatch: int = field(default=64, metadata=_doc("value function minibatch size"))
@@ -222,7 +226,15 @@ class TeachingConfig:
             value = getattr(self, name)
             if not _is_real(value) or not low < value <= high:
                 raise ValueError(f"{name} must be in ({low}, {high}], got {value!r}")
-        for name in ("max_kl", "value_lr", "ppo_lr", "ppo_clip", "bc_lr", "dynamics_lr"):
+        for name in (
+            "max_kl",
+            "cg_damping",
+            "value_lr",
+            "ppo_lr",
+            "ppo_clip",
+            "bc_lr",
+            "dynamics_lr",
+        ):
             value = getattr(self, name)
             if not _is_real(value) or value <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
@@ -325,6 +337,7 @@ class TeachingLoop:
             cg_iterations=cfg.cg_iterations,
             backtrack_ratio=cfg.backtrack_ratio,
             max_backtracks=cfg.max_backtracks,
+            damping=cfg.cg_damping,
             value_lr=cfg.value_lr,
             value_epochs=cfg.value_epochs,
             value_minibatch=cfg.value_minibatch,

@@ -31,6 +31,8 @@ HEADINGS = {
     "notebooks/01_sparse_rewards": "Sparse reward",
     "notebooks/02_dynamics": "Learning the dynamics",
     "notebooks/03_surprise": "Surprise",
+    "notebooks/04_trpo": "TRPO from scratch",
+    "notebooks/05_exploring_by_surprise": "Exploring by surprise",
 }
 
 # Anything a page would fetch from another host: scheme-relative or absolute URLs.

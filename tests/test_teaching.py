@@ -97,6 +97,7 @@ def test_same_seed_same_history():
         ({"epochs": 0}, "epochs"),
         ({"batch_size": 1001}, "batch_size"),
         ({"max_kl": 0.0}, "max_kl"),
+        ({"cg_damping": -1.0}, "cg_damping"),
         ({"gamma": 1.5}, "gamma"),
         ({"teacher_hidden": ()}, "teacher_hidden"),
         ({"kl_samples": 0}, "kl_samples"),

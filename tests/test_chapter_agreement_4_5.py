@@ -1,0 +1,150 @@
+"""The simplified TRPO pieces that chapter 4 writes out by hand agree with
+`surprise_lib.trpo`.
+
+Chapter 4 tags the cells holding ``gae_by_hand``, ``make_fisher_vector``,
+``cg_by_hand`` and ``trpo_step_by_hand`` with ``simplified``; this test runs
+exactly those cells and compares what they define with the library. Chapter 5
+uses the library as it is and writes no simplified versions.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import nbformat
+import pytest
+import torch
+from torch.distributions import kl_divergence
+from torch.func import functional_call
+
+from surprise_lib import trpo
+from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, flat_params, set_flat_params
+
+torch.set_num_threads(1)
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+
+
+@pytest.fixture(scope="module")
+def chapter4() -> dict:
+    """Run the cells of chapter 4 tagged `simplified` and return what they define."""
+    nb = nbformat.read(NOTEBOOKS / "04_trpo.ipynb", as_version=4)
+    namespace = {
+        "math": math,
+        "torch": torch,
+        "kl_divergence": kl_divergence,
+        "flat_params": flat_params,
+        "set_flat_params": set_flat_params,
+    }
+    cells = [c for c in nb.cells if "simplified" in c.metadata.get("tags", [])]
+    assert cells, "04_trpo.ipynb has no cell tagged 'simplified'"
+    for cell in cells:
+        exec(compile(cell.source, "04_trpo.ipynb:simplified", "exec"), namespace)
+    for name in ("gae_by_hand", "make_fisher_vector", "cg_by_hand", "trpo_step_by_hand"):
+        assert name in namespace, f"chapter 4's simplified cells no longer define {name}"
+    return namespace
+
+
+def tiny_policies() -> list[torch.nn.Module]:
+    torch.manual_seed(0)
+    return [
+        CategoricalPolicy(4, 2, hidden_sizes=(8,)).double(),
+        GaussianPolicy(3, 2, hidden_sizes=(8,)).double(),
+    ]
+
+
+def batch_for(policy: torch.nn.Module, n: int = 300) -> tuple[torch.Tensor, ...]:
+    """Random states, actions drawn from the policy, and centred random advantages."""
+    g = torch.Generator().manual_seed(1)
+    obs = torch.randn(n, policy.obs_dim, generator=g, dtype=torch.float64)
+    with torch.no_grad():
+        act = policy(obs).sample()
+    adv = trpo.centre(torch.randn(n, generator=g, dtype=torch.float64))
+    return obs, act, adv
+
+
+@pytest.mark.parametrize(("gamma", "lam"), [(0.99, 0.98), (0.9, 0.5), (1.0, 1.0)])
+def test_gae_by_hand_matches_library(chapter4, gamma, lam):
+    """Column by column, gae_by_hand equals trpo.gae with terminations and cut-offs."""
+    g = torch.Generator().manual_seed(2)
+    t, n = 60, 3
+    rewards = torch.randn(t, n, generator=g, dtype=torch.float64)
+    values = torch.randn(t, n, generator=g, dtype=torch.float64)
+    next_values = torch.randn(t, n, generator=g, dtype=torch.float64)
+    terminated = torch.rand(t, n, generator=g) < 0.05
+    done = terminated | (torch.rand(t, n, generator=g) < 0.05)
+    expected, _ = trpo.gae(rewards, values, next_values, terminated, done, gamma, lam)
+    by_hand = torch.stack(
+        [
+            chapter4["gae_by_hand"](
+                rewards[:, i],
+                values[:, i],
+                next_values[:, i],
+                terminated[:, i],
+                done[:, i],
+                gamma,
+                lam,
+            )  # fmt: skip
+            for i in range(n)
+        ],
+        dim=1,
+    )
+    torch.testing.assert_close(by_hand, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("iterations", [1, 5, 12, 40])
+def test_cg_by_hand_matches_library(chapter4, iterations):
+    """cg_by_hand equals trpo.conjugate_gradient on a random SPD system."""
+    g = torch.Generator().manual_seed(3)
+    m = torch.randn(12, 12, generator=g, dtype=torch.float64)
+    a = m @ m.T + 0.1 * torch.eye(12, dtype=torch.float64)
+    b = torch.randn(12, generator=g, dtype=torch.float64)
+    expected = trpo.conjugate_gradient(lambda v: a @ v, b, iterations)
+    torch.testing.assert_close(
+        chapter4["cg_by_hand"](lambda v: a @ v, b, iterations), expected, rtol=1e-12, atol=1e-12
+    )
+    if iterations >= 12:  # exact (to rounding) after n iterations
+        torch.testing.assert_close(expected, torch.linalg.solve(a, b), rtol=1e-8, atol=1e-8)
+
+
+@pytest.mark.parametrize("index", [0, 1], ids=["categorical", "gaussian"])
+def test_fisher_vector_matches_hessian_of_kl(chapter4, index):
+    """make_fisher_vector's products equal (Hessian of the mean KL + damping) @ v."""
+    policy = tiny_policies()[index]
+    obs, _, _ = batch_for(policy, n=100)
+    with torch.no_grad():
+        old = policy(obs)
+    shapes = {name: p.shape for name, p in policy.named_parameters()}
+
+    def mean_kl_at(flat: torch.Tensor) -> torch.Tensor:
+        params, offset = {}, 0
+        for name, shape in shapes.items():
+            params[name] = flat[offset : offset + math.prod(shape)].view(shape)
+            offset += math.prod(shape)
+        return kl_divergence(old, functional_call(policy, params, (obs,))).mean()
+
+    theta = flat_params(policy)
+    fisher = torch.autograd.functional.hessian(mean_kl_at, theta)
+    damping = 1e-3
+    fisher_vector = chapter4["make_fisher_vector"](policy, obs, damping)
+    v = torch.randn(len(theta), generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    torch.testing.assert_close(fisher_vector(v), fisher @ v + damping * v, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("index", [0, 1], ids=["categorical", "gaussian"])
+@pytest.mark.parametrize("max_kl", [0.01, 0.001])
+def test_trpo_step_by_hand_matches_library(chapter4, index, max_kl):
+    """trpo_step_by_hand and trpo.trpo_step make the same update of the same policy."""
+    policy = tiny_policies()[index]
+    obs, act, adv = batch_for(policy)
+    mine, theirs = copy.deepcopy(policy), copy.deepcopy(policy)
+    result = chapter4["trpo_step_by_hand"](mine, obs, act, adv, max_kl=max_kl)
+    stats = trpo.trpo_step(theirs, obs, act, adv, max_kl=max_kl)
+    assert stats.accepted == (result is not None)
+    if result is not None:
+        backtracks, kl = result
+        assert backtracks == stats.backtracks
+        assert kl == pytest.approx(stats.kl, rel=1e-9)
+    torch.testing.assert_close(flat_params(mine), flat_params(theirs), rtol=1e-10, atol=1e-12)
