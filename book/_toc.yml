@@ -11,6 +11,8 @@ parts:
       - file: notebooks/03_surprise
       - file: notebooks/04_trpo
       - file: notebooks/05_exploring_by_surprise
+      - file: notebooks/06_behaviour_cloning
+      - file: notebooks/07_balancing_teacher
       # Each further chapter is one line here, in the order of the chapter plan
       # (book/intro.md).
   - caption: Appendix

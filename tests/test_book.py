@@ -33,6 +33,8 @@ HEADINGS = {
     "notebooks/03_surprise": "Surprise",
     "notebooks/04_trpo": "TRPO from scratch",
     "notebooks/05_exploring_by_surprise": "Exploring by surprise",
+    "notebooks/06_behaviour_cloning": "Behaviour cloning",
+    "notebooks/07_balancing_teacher": "The balancing Teacher",
 }
 
 # Anything a page would fetch from another host: scheme-relative or absolute URLs.
