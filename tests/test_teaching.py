@@ -133,8 +133,10 @@ def evaluate(act, env_id: str, episodes: int, seed: int) -> float:
 
 @pytest.mark.filterwarnings("ignore:You have specified a mini-batch size")
 def test_our_trpo_matches_sb3_contrib_on_cartpole():
-    """Same budget (20 updates of 1000 steps), same networks and settings,
-    3 seeds each; final stochastic policies evaluated on the same 5 episodes.
+    """Same budget (20 updates of 1000 steps), same networks and settings
+    (including sb3-contrib's Fisher damping of 0.1; with garage's 1e-5 our TRPO
+    learns CartPole-v1 more slowly, as chapter 4 shows), 3 seeds each; final
+    stochastic policies evaluated on the same 5 episodes.
     Tolerance: both clearly learn (mean > 150, random play scores ~22), and our
     mean is at least 60% of sb3-contrib's."""
     from sb3_contrib import TRPO
@@ -144,7 +146,9 @@ def test_our_trpo_matches_sb3_contrib_on_cartpole():
 
     ours, theirs = [], []
     for seed in range(3):
-        learner, _ = train("CartPole-v1", epochs=20, batch_size=1000, num_envs=2, seed=seed)
+        learner, _ = train(
+            "CartPole-v1", epochs=20, batch_size=1000, num_envs=2, seed=seed, damping=0.1
+        )
 
         def act(obs, policy=learner.policy):
             with torch.no_grad():
