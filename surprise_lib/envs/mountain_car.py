@@ -53,17 +53,15 @@ def _advance_in(pos, vel, force, clipped, power):
     """
     dtype = pos.dtype
     slope = 0.0025 * np.cos((3 * pos).astype(np.float64))  # math.cos in gymnasium: float64
-    unclipped = (force * power) - slope.astype(np.float32)  # float32 arithmetic
-    at_limit = np.sign(force).astype(np.float64) * power - slope  # Python floats: float64
-    if dtype == np.float32:
-        vel = vel + np.where(clipped, at_limit.astype(np.float32), unclipped)
-    else:
-        vel = vel + np.where(clipped, at_limit, unclipped.astype(np.float64))
-    vel = np.where(vel > MAX_SPEED, dtype.type(MAX_SPEED), vel)
-    vel = np.where(vel < -MAX_SPEED, dtype.type(-MAX_SPEED), vel)
-    pos = pos + vel
-    pos = np.where(pos > MAX_POSITION, dtype.type(MAX_POSITION), pos)
-    pos = np.where(pos < MIN_POSITION, dtype.type(MIN_POSITION), pos)
+    push = (force * power) - slope.astype(np.float32)  # float32 arithmetic
+    if dtype == np.float64:
+        push = push.astype(np.float64)
+    if clipped.any():
+        at_limit = np.sign(force).astype(np.float64) * power - slope  # Python floats: float64
+        push = np.where(clipped, at_limit.astype(dtype), push)
+    # min/max against the bounds equal gymnasium's "if v > max: v = max" tests.
+    vel = np.minimum(np.maximum(vel + push, dtype.type(-MAX_SPEED)), dtype.type(MAX_SPEED))
+    pos = np.minimum(np.maximum(pos + vel, dtype.type(MIN_POSITION)), dtype.type(MAX_POSITION))
     vel = np.where((pos == MIN_POSITION) & (vel < 0), dtype.type(0), vel)
     done = (pos >= GOAL_POSITION) & (vel >= 0)
     return pos, vel, done
@@ -188,4 +186,6 @@ class SparseMountainCarVectorEnv(BatchedClassicEnv):
         return reward, done
 
     def _observe(self) -> np.ndarray:
-        return np.stack([self._pos, self._vel], axis=1).astype(np.float32)
+        obs = np.empty((self.num_envs, 2), dtype=np.float32)
+        obs[:, 0], obs[:, 1] = self._pos, self._vel
+        return obs
