@@ -87,7 +87,8 @@ def gaussian_nll(mean: torch.Tensor, log_var: torch.Tensor, target: torch.Tensor
         This is half the paper's loss (its Mahalanobis term plus log-determinant)
         plus a constant, so both have the same minimiser.
     """
-    return -Independent(Normal(mean, torch.exp(0.5 * log_var)), 1).log_prob(target)
+    normal = Normal(mean, torch.exp(0.5 * log_var), validate_args=False)
+    return -Independent(normal, 1, validate_args=False).log_prob(target)
 
 
 class GaussianDynamics(nn.Module):
