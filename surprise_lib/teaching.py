@@ -156,6 +156,10 @@ class TeachingConfig:
     )
     bc_epochs: int = field(default=1, metadata=_doc("behaviour cloning passes per Teacher batch"))
     dynamics_lr: float = field(default=1e-4, metadata=_doc("dynamics model Adam learning rate"))
+    dynamics_log_var_bounds: tuple[float, float] = field(
+        default=(-10.0, 0.5),
+        metadata=_doc("soft bounds of the models' log-variance, in standardised target units"),
+    )
     dynamics_steps: int = field(default=10, metadata=_doc("dynamics Adam steps per fit"))
     dynamics_batch: int = field(default=256, metadata=_doc("dynamics minibatch size"))
     replay_capacity: int = field(
@@ -238,6 +242,13 @@ class TeachingConfig:
             value = getattr(self, name)
             if not _is_real(value) or value <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        bounds = self.dynamics_log_var_bounds
+        pair = tuple(bounds) if isinstance(bounds, tuple | list) else ()
+        if len(pair) != 2 or not (_is_real(pair[0]) and _is_real(pair[1]) and pair[0] < pair[1]):
+            raise ValueError(
+                "dynamics_log_var_bounds must be two finite numbers (low, high) with low < high, "
+                f"got {self.dynamics_log_var_bounds!r}"
+            )
         if self.kl_samples is not None and (not _is_int(self.kl_samples) or self.kl_samples < 1):
             raise ValueError(f"kl_samples must be None or an integer >= 1, got {self.kl_samples!r}")
 
@@ -277,6 +288,7 @@ def _dynamics(cfg: TeachingConfig, obs_space: spaces.Box, act_space: spaces.Spac
         act_dim,
         cfg.dynamics_hidden,
         discrete_actions=discrete,
+        log_var_bounds=tuple(cfg.dynamics_log_var_bounds),
         lr=cfg.dynamics_lr,
         steps_per_fit=cfg.dynamics_steps,
         batch_size=cfg.dynamics_batch,
