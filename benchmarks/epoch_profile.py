@@ -68,37 +68,15 @@ def ours(task: str, epochs: int) -> dict[str, float]:
 
 
 def sb3(task: str, epochs: int) -> dict[str, float]:
-    from sb3_contrib import TRPO
-    from stable_baselines3.common.env_util import make_vec_env as sb3_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    from throughput import sb3_trpo  # the same configuration as the throughput table
 
-    cfg = TeachingConfig(experiment=task, method="trpo")
-    model = TRPO(
-        "MlpPolicy",
-        sb3_vec_env(TASKS[task], n_envs=8, seed=0, vec_env_cls=DummyVecEnv),
-        learning_rate=cfg.value_lr,
-        n_steps=cfg.batch_size // 8,
-        batch_size=cfg.value_minibatch,
-        gamma=cfg.gamma,
-        gae_lambda=cfg.gae_lambda,
-        cg_max_steps=cfg.cg_iterations,
-        cg_damping=cfg.cg_damping,
-        line_search_shrinking_factor=cfg.backtrack_ratio,
-        line_search_max_iter=cfg.max_backtracks,
-        n_critic_updates=cfg.value_epochs,
-        target_kl=cfg.max_kl,
-        policy_kwargs=dict(
-            net_arch=dict(pi=list(cfg.teacher_hidden), vf=list(cfg.value_hidden)),
-            activation_fn=torch.nn.Tanh,
-        ),
-        device="cpu",
-        seed=0,
-    )
-    model.learn(cfg.batch_size)
+    batch = TeachingConfig(experiment=task).batch_size
+    model = sb3_trpo(task)
+    model.learn(batch)
     table: dict[str, float] = defaultdict(float)
     model.collect_rollouts = timed(table, "collect_rollouts", model.collect_rollouts)
     model.train = timed(table, "train", model.train)
-    model.learn(cfg.batch_size * epochs, reset_num_timesteps=False)
+    model.learn(batch * epochs, reset_num_timesteps=False)
     return {k: v / epochs * 1e3 for k, v in table.items()}
 
 

@@ -29,6 +29,7 @@ import resource
 import subprocess
 import sys
 import time
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -76,7 +77,9 @@ def ours(task: str, method: str, epochs: int) -> tuple[float, float]:
     return steps / seconds, env_time[0] / total
 
 
-def sb3(task: str, epochs: int) -> float:
+def sb3_trpo(task: str):
+    """sb3-contrib's TRPO at its fastest for the paper's work: 8 environments
+    in a DummyVecEnv, n_steps * 8 = the batch, our networks and settings."""
     from sb3_contrib import TRPO
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -84,7 +87,7 @@ def sb3(task: str, epochs: int) -> float:
     cfg = TeachingConfig(experiment=task, method="trpo")
     n_envs = 8
     envs = make_vec_env(TASKS[task], n_envs=n_envs, seed=0, vec_env_cls=DummyVecEnv)
-    model = TRPO(
+    return TRPO(
         "MlpPolicy",
         envs,
         learning_rate=cfg.value_lr,
@@ -93,7 +96,7 @@ def sb3(task: str, epochs: int) -> float:
         gamma=cfg.gamma,
         gae_lambda=cfg.gae_lambda,
         cg_max_steps=cfg.cg_iterations,
-        cg_damping=1e-5,
+        cg_damping=cfg.cg_damping,
         line_search_shrinking_factor=cfg.backtrack_ratio,
         line_search_max_iter=cfg.max_backtracks,
         n_critic_updates=cfg.value_epochs,
@@ -105,10 +108,15 @@ def sb3(task: str, epochs: int) -> float:
         device="cpu",
         seed=0,
     )
-    model.learn(cfg.batch_size)  # warm-up epoch
+
+
+def sb3(task: str, epochs: int) -> float:
+    batch = TeachingConfig(experiment=task).batch_size
+    model = sb3_trpo(task)
+    model.learn(batch)  # warm-up epoch
     start = time.perf_counter()
-    model.learn(cfg.batch_size * epochs, reset_num_timesteps=False)
-    return cfg.batch_size * epochs / (time.perf_counter() - start)
+    model.learn(batch * epochs, reset_num_timesteps=False)
+    return batch * epochs / (time.perf_counter() - start)
 
 
 def raw(task: str, steps: int) -> tuple[float, float]:
@@ -157,6 +165,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
 
     results = {}
     for task in args.tasks:

@@ -13,9 +13,9 @@ import copy
 import math
 from pathlib import Path
 
-import nbformat
 import pytest
 import torch
+from notebook_cells import simplified
 from torch.distributions import kl_divergence
 from torch.func import functional_call
 
@@ -30,18 +30,12 @@ NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 @pytest.fixture(scope="module")
 def chapter4() -> dict:
     """Run the cells of chapter 4 tagged `simplified` and return what they define."""
-    nb = nbformat.read(NOTEBOOKS / "04_trpo.ipynb", as_version=4)
-    namespace = {
-        "math": math,
-        "torch": torch,
-        "kl_divergence": kl_divergence,
-        "flat_params": flat_params,
-        "set_flat_params": set_flat_params,
-    }
-    cells = [c for c in nb.cells if "simplified" in c.metadata.get("tags", [])]
-    assert cells, "04_trpo.ipynb has no cell tagged 'simplified'"
-    for cell in cells:
-        exec(compile(cell.source, "04_trpo.ipynb:simplified", "exec"), namespace)
+    namespace = simplified(
+        "04_trpo.ipynb",
+        kl_divergence=kl_divergence,
+        flat_params=flat_params,
+        set_flat_params=set_flat_params,
+    )
     for name in ("gae_by_hand", "make_fisher_vector", "cg_by_hand", "trpo_step_by_hand"):
         assert name in namespace, f"chapter 4's simplified cells no longer define {name}"
     return namespace

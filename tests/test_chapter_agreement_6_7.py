@@ -9,32 +9,17 @@ chapter 6's imitation loss and cloning loop with `surprise_lib.bc`, chapter
 from __future__ import annotations
 
 import copy
-import math
-from pathlib import Path
 
-import nbformat
 import numpy as np
 import pytest
 import torch
+from notebook_cells import simplified
 
 from surprise_lib.bc import behaviour_clone, imitation_loss
 from surprise_lib.policies import GaussianPolicy
 from surprise_lib.teaching import TeachingConfig, TeachingLoop
 
 torch.set_num_threads(1)
-
-NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
-
-
-def simplified(notebook: str) -> dict:
-    """Run the notebook's cells tagged `simplified` and return what they define."""
-    nb = nbformat.read(NOTEBOOKS / notebook, as_version=4)
-    namespace = {"math": math, "np": np, "torch": torch}
-    cells = [c for c in nb.cells if "simplified" in c.metadata.get("tags", [])]
-    assert cells, f"{notebook} has no cell tagged 'simplified'"
-    for cell in cells:
-        exec(compile(cell.source, f"{notebook}:simplified", "exec"), namespace)
-    return namespace
 
 
 @pytest.fixture(scope="module")
