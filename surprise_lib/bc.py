@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import torch
 
+from surprise_lib.rollout import minibatches as shuffled_minibatches
+
 
 def imitation_loss(policy: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
     """``-mean log pi(act | obs)``, the negative log-likelihood of the demonstrations."""
@@ -43,10 +45,8 @@ def behaviour_clone(
     size = max(1, -(-n // minibatches))
     losses = []
     for _ in range(epochs):
-        order = torch.randperm(n, generator=generator)
-        for start in range(0, n, size):
-            idx = order[start : start + size]
-            loss = imitation_loss(policy, obs[idx], act[idx])
+        for o, a in shuffled_minibatches(obs, act, size=size, generator=generator):
+            loss = imitation_loss(policy, o, a)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

@@ -88,12 +88,6 @@ class GaussianPolicy(nn.Module):
         normal = Normal(self.mean_net(obs), self.log_std.exp(), validate_args=False)
         return Independent(normal, 1, validate_args=False)
 
-    def sample(self, obs: torch.Tensor) -> torch.Tensor:
-        """Draw actions without building a distribution object (the rollout's
-        hot path); the same law as ``self(obs).sample()``."""
-        mean = self.mean_net(obs)
-        return mean + self.log_std.exp() * torch.randn_like(mean)
-
     def numpy_sampler(self, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
         """``obs (N, obs_dim) float32 -> actions (N, act_dim)`` drawn in numpy with
         the current weights; the rollout's fast path (see :func:`numpy_mlp`)."""
@@ -120,11 +114,6 @@ class CategoricalPolicy(nn.Module):
     def forward(self, obs: torch.Tensor) -> Distribution:
         """(N, obs_dim) -> distribution over N integer actions."""
         return Categorical(logits=self.logits_net(obs), validate_args=False)
-
-    def sample(self, obs: torch.Tensor) -> torch.Tensor:
-        """Draw actions (the rollout's hot path); the same law as ``self(obs).sample()``."""
-        probs = torch.softmax(self.logits_net(obs), dim=-1)
-        return torch.multinomial(probs, 1).squeeze(-1)
 
     def numpy_sampler(self, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
         """``obs (N, obs_dim) float32 -> integer actions (N,)`` drawn in numpy by

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import torch
 
+from surprise_lib.rollout import minibatches
+
 
 def ppo_step(
     policy: torch.nn.Module,
@@ -36,18 +38,17 @@ def ppo_step(
     """
     with torch.no_grad():
         old_logp = policy(obs).log_prob(act)
-    n = obs.shape[0]
     total = 0.0
     for _ in range(epochs):
-        order = torch.randperm(n, generator=generator)
         total = 0.0
-        for start in range(0, n, minibatch_size):
-            idx = order[start : start + minibatch_size]
-            ratio = torch.exp(policy(obs[idx]).log_prob(act[idx]) - old_logp[idx])
-            adv = advantages[idx]
+        batches = minibatches(
+            obs, act, old_logp, advantages, size=minibatch_size, generator=generator
+        )
+        for o, a, logp, adv in batches:
+            ratio = torch.exp(policy(o).log_prob(a) - logp)
             objective = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
             optimizer.zero_grad(set_to_none=True)
             (-objective).backward()
             optimizer.step()
-            total += objective.item() * len(idx)
-    return total / n
+            total += objective.item() * len(o)
+    return total / obs.shape[0]

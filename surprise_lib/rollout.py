@@ -10,6 +10,7 @@ function in GAE, continues in the next batch, and is reported when it ends.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -32,6 +33,15 @@ def make_vec_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
     ours = spec.namespace == "surprise_lib" and spec.vector_entry_point is not None
     mode = "vector_entry_point" if ours else "sync"
     return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, **kwargs)
+
+
+def minibatches(
+    *tensors: torch.Tensor, size: int, generator: torch.Generator | None = None
+) -> Iterator[tuple[torch.Tensor, ...]]:
+    """One shuffled pass over equally long tensors, ``size`` rows at a time
+    (the last minibatch may be smaller); the same permutation for all."""
+    order = torch.randperm(tensors[0].shape[0], generator=generator)
+    yield from zip(*(t[order].split(size) for t in tensors), strict=True)
 
 
 @dataclass

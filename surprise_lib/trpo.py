@@ -29,6 +29,7 @@ import torch
 from torch.distributions import kl_divergence
 
 from surprise_lib.policies import ValueFunction, flat_params, set_flat_params
+from surprise_lib.rollout import minibatches
 
 
 def gae(
@@ -181,20 +182,16 @@ def fit_value_function(
 ) -> float:
     """Regress V(s) on the returns by minibatch Adam; returns the last epoch's
     mean squared error."""
-    n = obs.shape[0]
     last_epoch = torch.zeros(())
     for _ in range(epochs):
-        order = torch.randperm(n, generator=generator)
         last_epoch = torch.zeros(())
-        for x, y in zip(
-            obs[order].split(minibatch_size), returns[order].split(minibatch_size), strict=True
-        ):
+        for x, y in minibatches(obs, returns, size=minibatch_size, generator=generator):
             loss = torch.nn.functional.mse_loss(value_fn(x), y)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
             last_epoch += loss.detach() * len(x)
-    return last_epoch.item() / n
+    return last_epoch.item() / obs.shape[0]
 
 
 def centre(advantages: torch.Tensor) -> torch.Tensor:

@@ -181,16 +181,6 @@ def test_sampler_batches_are_real_transitions():
     assert sampler.total_steps == 600
 
 
-def test_policy_fast_sample_has_the_distributions_law():
-    torch.manual_seed(0)
-    for policy in (GaussianPolicy(2, 1, (8,)), CategoricalPolicy(2, 3, (8,))):
-        obs = torch.zeros(20000, 2)
-        fast = policy.sample(obs).float()
-        slow = policy(obs).sample().float()
-        assert abs(fast.mean() - slow.mean()) < 0.03
-        assert abs(fast.std() - slow.std()) < 0.03
-
-
 def test_make_vec_env_uses_our_batched_env_only_for_our_ids():
     from surprise_lib.envs import SparseMountainCarVectorEnv
 
