@@ -1,16 +1,17 @@
 """A reinforcement learner: a policy, a value function and their update.
 
-:class:`PolicyLearner` turns a :class:`~surprise_lib.rollout.Batch` (plus an
-optional intrinsic reward per transition) into advantages with GAE, updates
-the policy with TRPO or PPO and then refits the value function on the GAE
-returns. The Teacher of the paper is one of these; so are the TRPO and PPO
-baselines.
+:class:`PolicyLearner` turns a :class:`~surprise_lib.rollout.Batch` (with
+the extrinsic rewards, or a shaped reward in their place) into advantages
+with GAE, updates the policy with TRPO or PPO and then refits the value
+function on the GAE returns. The Teacher of the paper is one of these; so
+are the TRPO and PPO baselines. :class:`LearnerSettings` holds all of it.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -18,131 +19,148 @@ import torch
 from gymnasium import spaces
 from tqdm.auto import tqdm
 
+from surprise_lib import checks, seeding
+from surprise_lib.learning import ValueSettings, centre, fit_value_function, gae
 from surprise_lib.policies import ValueFunction, make_policy
-from surprise_lib.ppo import ppo_step
+from surprise_lib.ppo import PPOSettings, ppo_step
 from surprise_lib.rollout import Batch, Sampler, make_vec_env
-from surprise_lib.trpo import centre, fit_value_function, gae, trpo_step
+from surprise_lib.settings import Settings, setting
+from surprise_lib.trpo import TRPOSettings, trpo_step
+
+ALGORITHMS = ("trpo", "ppo")
+
+
+@dataclass(frozen=True)
+class LearnerSettings(Settings):
+    """A policy-gradient learner: its policy network, advantages, update and value fit."""
+
+    policy_hidden: tuple[int, ...] = setting((128, 128), checks.widths)
+    """hidden tanh layers of the policy MLP; the Teacher's (128, 128)"""
+    gamma: float = setting(0.99, checks.unit_interval)
+    """discount factor; 0.99"""
+    gae_lambda: float = setting(0.98, checks.unit_interval)
+    """GAE lambda; 0.98 (typical 0.9-1)"""
+    trpo: TRPOSettings = setting(TRPOSettings)
+    """the TRPO step (used when the algorithm is trpo)"""
+    ppo: PPOSettings = setting(PPOSettings)
+    """the PPO update (used when the algorithm is ppo)"""
+    value: ValueSettings = setting(ValueSettings)
+    """the value function and its fit"""
 
 
 class PolicyLearner:
     """Policy + value function updated by ``algorithm`` ("trpo" or "ppo").
 
-    Keyword arguments are the algorithm's settings (see :mod:`surprise_lib.trpo`
-    and :mod:`surprise_lib.ppo` for their meaning); defaults are the paper's.
+    Args:
+        observation_space, action_space: the task's (flat Box; Box or Discrete).
+        settings: a :class:`LearnerSettings` (default: the paper's Teacher).
+        algorithm: "trpo" or "ppo".
+        generator: draws the minibatch order of the value fit and of PPO.
+
+    The networks are initialised from torch's global generator (wrap the
+    construction in :func:`surprise_lib.seeding.torch_seeded` to seed it).
     """
 
     def __init__(
         self,
         observation_space: spaces.Space,
         action_space: spaces.Space,
-        algorithm: str = "trpo",
-        policy_hidden: Sequence[int] = (128, 128),
-        value_hidden: Sequence[int] = (128, 128),
-        gamma: float = 0.99,
-        gae_lambda: float = 0.98,
-        max_kl: float = 0.01,
-        cg_iterations: int = 10,
-        backtrack_ratio: float = 0.8,
-        max_backtracks: int = 15,
-        damping: float = 1e-5,
-        value_lr: float = 2.5e-4,
-        value_epochs: int = 10,
-        value_minibatch: int = 64,
-        ppo_lr: float = 2.5e-4,
-        ppo_clip: float = 0.2,
-        ppo_epochs: int = 10,
-        ppo_minibatch: int = 64,
+        settings: LearnerSettings | None = None,
+        algorithm: Literal["trpo", "ppo"] = "trpo",
         generator: torch.Generator | None = None,
     ) -> None:
-        if algorithm not in ("trpo", "ppo"):
-            raise ValueError(f"algorithm must be 'trpo' or 'ppo', got {algorithm!r}")
-        self.algorithm = algorithm
-        self.policy = make_policy(observation_space, action_space, policy_hidden)
-        self.value_fn = ValueFunction(observation_space.shape[0], value_hidden)
-        self.value_optimizer = torch.optim.Adam(self.value_fn.parameters(), lr=value_lr, fused=True)
+        self.settings = s = settings if settings is not None else LearnerSettings()
+        self.algorithm = checks.one_of("algorithm", algorithm, ALGORITHMS)
+        self.policy = make_policy(observation_space, action_space, s.policy_hidden)
+        self.value_fn = ValueFunction(observation_space.shape[0], s.value.hidden_sizes)
+        self.value_optimizer = torch.optim.Adam(
+            self.value_fn.parameters(), lr=s.value.lr, fused=True
+        )
         self.policy_optimizer = (
-            torch.optim.Adam(self.policy.parameters(), lr=ppo_lr, fused=True)
+            torch.optim.Adam(self.policy.parameters(), lr=s.ppo.lr, fused=True)
             if algorithm == "ppo"
             else None
         )
-        self.gamma, self.gae_lambda = gamma, gae_lambda
-        self.max_kl, self.cg_iterations = max_kl, cg_iterations
-        self.backtrack_ratio, self.max_backtracks = backtrack_ratio, max_backtracks
-        self.damping = damping
-        self.value_epochs, self.value_minibatch = value_epochs, value_minibatch
-        self.ppo_clip, self.ppo_epochs, self.ppo_minibatch = ppo_clip, ppo_epochs, ppo_minibatch
-        self.generator = generator
+        self.generator = generator if generator is not None else torch.Generator()
 
     def advantages(
-        self, batch: Batch, intrinsic: torch.Tensor | None = None
+        self, batch: Batch, rewards: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """GAE advantages and returns, both (T, N), of ``r_e + intrinsic``."""
-        rewards = batch.reward if intrinsic is None else batch.reward + intrinsic
+        """GAE advantages and returns, both (T, N), of ``rewards`` (default: the
+        batch's extrinsic rewards)."""
+        rewards = batch.reward if rewards is None else rewards
         t, n = rewards.shape
         with torch.no_grad():
             values = self.value_fn(batch.flat("obs")).reshape(t, n)
             next_values = self.value_fn(batch.flat("next_obs")).reshape(t, n)
+        s = self.settings
         return gae(
-            rewards, values, next_values, batch.terminated, batch.done, self.gamma, self.gae_lambda
+            rewards, values, next_values, batch.terminated, batch.done, s.gamma, s.gae_lambda
         )
 
-    def update(self, batch: Batch, intrinsic: torch.Tensor | None = None) -> dict[str, float]:
+    def update(self, batch: Batch, rewards: torch.Tensor | None = None) -> dict[str, float]:
         """One policy update and one value-function fit on ``batch``.
 
-        ``intrinsic`` is a (T, N) reward added to the extrinsic one for the
-        advantages only (the returns reported elsewhere stay extrinsic).
+        ``rewards`` (T, N) replaces the batch's extrinsic rewards for the
+        advantages (the Teacher's shaped reward); the returns reported
+        elsewhere stay extrinsic. Returns ``value_loss`` and, for TRPO,
+        ``policy_kl``, ``backtracks`` and ``accepted`` (1.0 or 0.0), for PPO
+        ``surrogate``.
         """
-        advantages, returns = self.advantages(batch, intrinsic)
+        advantages, returns = self.advantages(batch, rewards)
         obs, act = batch.flat("obs"), batch.flat("act")
         adv = centre(advantages.reshape(-1))
         stats: dict[str, float] = {}
         if self.algorithm == "trpo":
-            step = trpo_step(
-                self.policy,
-                obs,
-                act,
-                adv,
-                max_kl=self.max_kl,
-                cg_iterations=self.cg_iterations,
-                backtrack_ratio=self.backtrack_ratio,
-                max_backtracks=self.max_backtracks,
-                damping=self.damping,
+            step = trpo_step(self.policy, obs, act, adv, self.settings.trpo)
+            stats.update(
+                policy_kl=step.kl, backtracks=float(step.backtracks), accepted=float(step.accepted)
             )
-            stats.update(policy_kl=step.kl, backtracks=step.backtracks, accepted=step.accepted)
         else:
             stats["surrogate"] = ppo_step(
-                self.policy,
-                self.policy_optimizer,
-                obs,
-                act,
-                adv,
-                clip=self.ppo_clip,
-                epochs=self.ppo_epochs,
-                minibatch_size=self.ppo_minibatch,
-                generator=self.generator,
+                self.policy, self.policy_optimizer, obs, act, adv, self.settings.ppo, self.generator
             )
         stats["value_loss"] = fit_value_function(
             self.value_fn,
             self.value_optimizer,
             obs,
             returns.reshape(-1),
-            epochs=self.value_epochs,
-            minibatch_size=self.value_minibatch,
-            generator=self.generator,
+            self.settings.value,
+            self.generator,
         )
         return stats
+
+    def state_dict(self) -> dict[str, Any]:
+        """Networks, optimisers and the minibatch generator (for checkpoints)."""
+        return {
+            "policy": self.policy.state_dict(),
+            "value_fn": self.value_fn.state_dict(),
+            "value_optimizer": self.value_optimizer.state_dict(),
+            "policy_optimizer": None
+            if self.policy_optimizer is None
+            else self.policy_optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.value_fn.load_state_dict(state["value_fn"])
+        self.value_optimizer.load_state_dict(state["value_optimizer"])
+        if self.policy_optimizer is not None:
+            self.policy_optimizer.load_state_dict(state["policy_optimizer"])
+        self.generator.set_state(state["generator"])
 
 
 def train(
     env_id: str,
-    algorithm: str = "trpo",
+    algorithm: Literal["trpo", "ppo"] = "trpo",
     epochs: int = 50,
     batch_size: int = 1000,
     num_envs: int = 2,
     seed: int = 0,
     env_kwargs: dict | None = None,
+    settings: LearnerSettings | None = None,
     progress: bool = False,
-    **learner_kwargs,
 ) -> tuple[PolicyLearner, pd.DataFrame]:
     """Train one agent on the extrinsic reward of ``env_id`` alone.
 
@@ -155,9 +173,9 @@ def train(
         algorithm: "trpo" or "ppo".
         epochs: policy updates.
         batch_size: env steps per update, split over ``num_envs`` copies.
-        seed: seeds torch and the environments.
+        seed: every random stream (see :mod:`surprise_lib.seeding`).
         env_kwargs: keyword arguments for the environment.
-        learner_kwargs: settings of :class:`PolicyLearner`.
+        settings: the learner's :class:`LearnerSettings`.
 
     Returns the learner and a table with one row per epoch: ``epoch``,
     ``env_steps``, ``wall_time_s``, ``mean_return`` (episodes that ended in
@@ -166,16 +184,17 @@ def train(
     if batch_size % num_envs:
         raise ValueError(f"batch_size ({batch_size}) must be a multiple of num_envs ({num_envs})")
     start = time.perf_counter()
-    torch.manual_seed(seed)
+    streams = seeding.streams(seed)
     envs = make_vec_env(env_id, num_envs, **(env_kwargs or {}))
-    learner = PolicyLearner(
-        envs.single_observation_space,
-        envs.single_action_space,
-        algorithm=algorithm,
-        generator=torch.Generator().manual_seed(seed),
-        **learner_kwargs,
-    )
-    sampler = Sampler(envs, seed=seed)
+    with seeding.torch_seeded(streams["teacher_init"]):
+        learner = PolicyLearner(
+            envs.single_observation_space,
+            envs.single_action_space,
+            settings,
+            algorithm,
+            generator=seeding.torch_generator(streams["learner_batches"]),
+        )
+    sampler = Sampler(envs, streams["teacher_actions"], seeding.int_seed(streams["teacher_resets"]))
     rows = []
     for epoch in tqdm(
         range(epochs), disable=not progress, desc=f"{env_id} {algorithm}", leave=False

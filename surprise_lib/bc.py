@@ -9,9 +9,28 @@ Teacher's action frequencies.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import torch
 
-from surprise_lib.rollout import minibatches as shuffled_minibatches
+from surprise_lib import checks
+from surprise_lib.learning import minibatches
+from surprise_lib.settings import Settings, setting
+
+
+@dataclass(frozen=True)
+class CloneSettings(Settings):
+    """The Student's policy and how it clones the Teacher."""
+
+    policy_hidden: tuple[int, ...] | None = setting(None, checks.widths)
+    """Student policy MLP (tanh); derived: (64, 64) continuous, (128, 128) discrete actions"""
+    lr: float = setting(1e-3, checks.positive)
+    """Adam learning rate of behaviour cloning; 1e-3 (typical 1e-4 to 1e-2)"""
+    minibatches_per_epoch: int = setting(16, checks.integer)
+    """minibatches per pass over the demonstrations (a count, not a size); 16"""
+    epochs: int = setting(1, checks.integer)
+    """passes over each Teacher batch; 1 (typical 1-10)"""
 
 
 def imitation_loss(policy: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
@@ -24,28 +43,25 @@ def behaviour_clone(
     optimizer: torch.optim.Optimizer,
     obs: torch.Tensor,
     act: torch.Tensor,
-    minibatches: int = 16,
-    epochs: int = 1,
+    settings: CloneSettings | None = None,
     generator: torch.Generator | None = None,
 ) -> list[float]:
     """Fit ``policy`` to demonstrations (obs (N, obs_dim), act (N, ...)) in place.
 
-    Args:
-        minibatches: minibatches per pass over the demonstrations (16 in the
-            authors' code), so each Adam step sees N / minibatches rows.
-        epochs: passes over the demonstrations.
-
-    Returns the loss of every Adam step.
+    Each of ``settings.epochs`` passes is split into
+    ``settings.minibatches_per_epoch`` shuffled minibatches, one Adam step
+    each (the learning rate is the optimiser's). Returns the loss of every step.
     """
+    s = settings or CloneSettings()
     n = obs.shape[0]
     if n == 0:
         raise ValueError("behaviour cloning needs at least one demonstration, got 0")
     if act.shape[0] != n:
         raise ValueError(f"obs has {n} rows but act has {act.shape[0]}")
-    size = max(1, -(-n // minibatches))
+    size = max(1, math.ceil(n / s.minibatches_per_epoch))
     losses = []
-    for _ in range(epochs):
-        for o, a in shuffled_minibatches(obs, act, size=size, generator=generator):
+    for _ in range(s.epochs):
+        for o, a in minibatches(obs, act, size=size, generator=generator):
             loss = imitation_loss(policy, o, a)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

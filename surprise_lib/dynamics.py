@@ -8,16 +8,18 @@ Gaussian over the next observation,
     P_phi(s' | s, a) = N(mu_phi(s, a), diag(sigma_phi(s, a)^2)),
 
 trained by minimising the Gaussian negative log-likelihood (NLL) of observed
-transitions. Three choices, each explained in chapter 2 and listed on the
-Fidelity notes page, make that work across environments whose observations
-differ by orders of magnitude:
+transitions. The log-variance is bent smoothly into fixed bounds
+(:func:`soft_clamp`), so the predicted variance can neither collapse to zero
+nor explode. :class:`DynamicsSettings` chooses between two regressors, both
+listed on the Fidelity notes page:
 
-- Inputs and targets are standardised with the mean and standard deviation of
-  the replay, kept inside the model (buffers, saved with ``state_dict``).
-- By default the network predicts the change ``s' - s`` rather than ``s'``:
-  over one step the state barely moves, so the change is the informative part.
-- The log-variance (in standardised target units) is bent smoothly into fixed
-  bounds, so the predicted variance can neither collapse to zero nor explode.
+- the authors' (the default, :data:`AUTHORS_MODEL`): the network predicts the
+  next observation itself from raw inputs, with the log-variance bounded to
+  [-2, 2] in raw units, so no predicted standard deviation is below 0.37;
+- the book's sharper variant (:data:`BOOK_MODEL`, taught in chapter 2):
+  inputs and targets standardised with the replay's statistics (kept inside
+  the model as buffers), the change ``s' - s`` as target, and bounds of
+  [-10, 0.5] in standardised units, which lets the model become confident.
 
 ``model(obs, act)`` returns a ``torch.distributions`` distribution in the
 original observation units; ``model.fit(obs, act, next_obs)`` stores the
@@ -26,18 +28,28 @@ transitions in a bounded replay and takes a few Adam steps on the NLL.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from typing import Any
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 from torch.distributions import Independent, Normal
 
-__all__ = ["GaussianDynamics", "gaussian_nll", "soft_clamp"]
+from surprise_lib import checks, transitions
+from surprise_lib.replay import Replay
+from surprise_lib.settings import Settings, setting
+
+__all__ = [
+    "AUTHORS_MODEL",
+    "BOOK_MODEL",
+    "DynamicsSettings",
+    "GaussianDynamics",
+    "gaussian_nll",
+    "soft_clamp",
+]
 
 # A standard deviation below this is treated as "this column never varied":
 # it is left unscaled rather than divided by almost zero.
@@ -91,6 +103,40 @@ def gaussian_nll(mean: torch.Tensor, log_var: torch.Tensor, target: torch.Tensor
     return -Independent(normal, 1, validate_args=False).log_prob(target)
 
 
+@dataclass(frozen=True)
+class DynamicsSettings(Settings):
+    """A dynamics model's network, targets, variance bounds and fitting schedule.
+
+    The defaults are the authors' regressor; :data:`BOOK_MODEL` is the
+    book's sharper variant.
+    """
+
+    hidden_sizes: tuple[int, ...] | None = setting(None, checks.widths)
+    """hidden ReLU layers; derived: 3 x 64 classic control, 3 x 256 HalfCheetah"""
+    predict_delta: bool = False
+    """predict the change s' - s (book) instead of s' itself (authors' code)"""
+    standardise: bool = False
+    """standardise inputs and targets with the replay's statistics (book) or not (authors)"""
+    log_var_bounds: tuple[float, float] = setting((-2.0, 2.0), checks.bounds)
+    """soft bounds of the log-variance, in the units the network predicts; authors (-2, 2)"""
+    lr: float = setting(1e-4, checks.positive)
+    """Adam learning rate; the paper's 1e-4 (typical 1e-4 to 1e-3)"""
+    steps_per_fit: int = setting(10, checks.non_negative_integer)
+    """Adam steps per fit; the paper's 10 (the authors' code 30)"""
+    batch_size: int = setting(256, checks.integer)
+    """transitions per Adam step, drawn with replacement from the replay; 256"""
+    replay_capacity: int = setting(100_000, checks.integer)
+    """the replay keeps this many most recent transitions; 100,000"""
+    fresh_optimizer: bool = False
+    """start every fit with a new Adam, as the authors' code does (default: one Adam kept)"""
+
+
+#: The authors' regressor (raw next state, log-variance in [-2, 2]); the default.
+AUTHORS_MODEL = DynamicsSettings()
+#: The book's sharper model: standardised, change of state, bounds [-10, 0.5].
+BOOK_MODEL = DynamicsSettings(predict_delta=True, standardise=True, log_var_bounds=(-10.0, 0.5))
+
+
 class GaussianDynamics(nn.Module):
     """Probabilistic dynamics model: a diagonal Gaussian over the next observation.
 
@@ -99,23 +145,10 @@ class GaussianDynamics(nn.Module):
         act_dim: size of an action vector; with ``discrete_actions=True``, the
             number of discrete actions (actions are then integer indices,
             one-hot encoded here).
-        hidden_sizes: widths of the hidden ReLU layers. The paper's settings:
-            (64, 64, 64) for classic control, (256, 256, 256) for HalfCheetah.
+        hidden_sizes: widths of the hidden ReLU layers; ``None`` takes
+            ``settings.hidden_sizes``, or (64, 64, 64) when that is None too.
         discrete_actions: whether ``act`` holds integer action indices.
-        predict_delta: predict the change ``next_obs - obs`` (default) rather than
-            ``next_obs`` itself; the authors' code predicts ``next_obs``.
-        log_var_bounds: ``(low, high)`` soft bounds on the log-variance, in
-            standardised target units (so one pair suits every environment).
-            The default ``(-10, 0.5)`` allows standard deviations from about
-            0.007 to 1.3 times the spread of the targets in the replay.
-        lr: Adam learning rate; the paper uses 1e-4 (typical range 1e-4 to 1e-3).
-        steps_per_fit: Adam steps per call of :meth:`fit`; the paper uses 10
-            (typical range 1 to a few hundred).
-        batch_size: transitions per Adam step, drawn with replacement from the
-            replay; the paper uses 256 (typical range 64 to 1024). While the
-            replay holds no more than this, every step uses all of it.
-        replay_capacity: the replay keeps this many most recent transitions; the
-            paper uses 100,000.
+        settings: a :class:`DynamicsSettings` (default: the authors' model).
         seed: seeds the weight initialisation and the minibatch draws. ``None``
             draws both from torch's global generator, so ``torch.manual_seed``
             before construction makes the model reproducible.
@@ -135,53 +168,32 @@ class GaussianDynamics(nn.Module):
         self,
         obs_dim: int,
         act_dim: int,
-        hidden_sizes: Sequence[int] = (64, 64, 64),
+        hidden_sizes: Sequence[int] | None = None,
         *,
         discrete_actions: bool = False,
-        predict_delta: bool = True,
-        log_var_bounds: tuple[float, float] = (-10.0, 0.5),
-        lr: float = 1e-4,
-        steps_per_fit: int = 10,
-        batch_size: int = 256,
-        replay_capacity: int = 100_000,
+        settings: DynamicsSettings | None = None,
         seed: int | None = None,
     ) -> None:
         super().__init__()
-        _check_int("obs_dim", obs_dim)
-        _check_int("act_dim", act_dim)
-        hidden_sizes = tuple(hidden_sizes)
-        if not hidden_sizes:
-            raise ValueError("hidden_sizes must name at least one hidden layer, got ()")
-        for width in hidden_sizes:
-            _check_int("each hidden size", width)
-        low, high = (float(b) for b in log_var_bounds)
-        if not (math.isfinite(low) and math.isfinite(high) and low < high):
-            raise ValueError(
-                f"log_var_bounds must be finite with low < high, got {log_var_bounds!r}"
-            )
-        if not (isinstance(lr, int | float) and math.isfinite(lr) and lr >= 0):
-            raise ValueError(f"lr must be a finite number >= 0, got {lr!r}")
-        _check_int("steps_per_fit", steps_per_fit, minimum=0)
-        _check_int("batch_size", batch_size)
-        _check_int("replay_capacity", replay_capacity)
+        settings = settings if settings is not None else DynamicsSettings()
+        if not isinstance(settings, DynamicsSettings):
+            raise TypeError(f"settings must be a DynamicsSettings, got {type(settings).__name__}")
+        hidden = hidden_sizes if hidden_sizes is not None else settings.hidden_sizes
+        settings = replace(settings, hidden_sizes=hidden if hidden is not None else (64,) * 3)
+        self.settings = settings
+        self.obs_dim = checks.integer("obs_dim", obs_dim)
+        self.act_dim = checks.integer("act_dim", act_dim)
+        if not isinstance(discrete_actions, bool):
+            raise ValueError(f"discrete_actions must be True or False, got {discrete_actions!r}")
+        self.discrete_actions = discrete_actions
         if seed is not None:
-            _check_int("seed", seed, minimum=0)
-
-        self.obs_dim = obs_dim
-        self.act_dim = act_dim
-        self.hidden_sizes = hidden_sizes
-        self.discrete_actions = bool(discrete_actions)
-        self.predict_delta = bool(predict_delta)
-        self.lr = float(lr)
-        self.steps_per_fit = steps_per_fit
-        self.batch_size = batch_size
-        self.replay_capacity = replay_capacity
+            checks.integer("seed", seed, minimum=0)
         in_dim = obs_dim + act_dim
 
         def build() -> None:
             layers: list[nn.Module] = []
             width_in = in_dim
-            for width in hidden_sizes:
+            for width in settings.hidden_sizes:
                 layers += [nn.Linear(width_in, width), nn.ReLU()]
                 width_in = width
             self.body = nn.Sequential(*layers)
@@ -197,22 +209,27 @@ class GaussianDynamics(nn.Module):
                 build()
         self._generator = torch.Generator().manual_seed(seed + 1)
 
-        # Standardisation statistics (identity until the first fit) and bounds.
+        # Standardisation statistics (identity unless settings.standardise) and bounds.
+        low, high = settings.log_var_bounds
         self.register_buffer("log_var_low", torch.full((obs_dim,), low))
         self.register_buffer("log_var_high", torch.full((obs_dim,), high))
         self.register_buffer("input_mean", torch.zeros(in_dim))
         self.register_buffer("input_std", torch.ones(in_dim))
         self.register_buffer("target_mean", torch.zeros(obs_dim))
         self.register_buffer("target_std", torch.ones(obs_dim))
+        self.replay = Replay(settings.replay_capacity, in_dim, obs_dim)
+        self.optimizer = self._new_optimizer()
 
-        # Replay: preallocated ring buffer of raw inputs (obs and encoded action)
-        # and raw targets. Not buffers: `get_extra_state` saves the filled part.
-        self._replay_inputs = torch.zeros(replay_capacity, in_dim)
-        self._replay_targets = torch.zeros(replay_capacity, obs_dim)
-        self._replay_pos = 0
-        self._replay_size = 0
+    def _new_optimizer(self) -> torch.optim.Adam:
+        return torch.optim.Adam(self.parameters(), lr=self.settings.lr)
 
-        self.optimizer = torch.optim.Adam(self.parameters(), lr=self.lr)
+    @property
+    def hidden_sizes(self) -> tuple[int, ...]:
+        return self.settings.hidden_sizes
+
+    @property
+    def predict_delta(self) -> bool:
+        return self.settings.predict_delta
 
     # ------------------------------------------------------------------ prediction
     def forward(self, obs: Any, act: Any) -> Independent:
@@ -237,7 +254,7 @@ class GaussianDynamics(nn.Module):
     @property
     def replay_size(self) -> int:
         """Number of transitions currently held in the replay."""
-        return self._replay_size
+        return self.replay.size
 
     def _heads(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and bounded log-variance of the standardised target, each (N, obs_dim)."""
@@ -276,26 +293,27 @@ class GaussianDynamics(nn.Module):
         """
         obs_t, act_t = self._check_inputs(obs, act)
         next_t = self._check_obs("next_obs", next_obs, len(obs_t))
-        if n_steps is None:
-            n_steps = self.steps_per_fit
-        _check_int("n_steps", n_steps, minimum=0)
+        n_steps = self.settings.steps_per_fit if n_steps is None else n_steps
+        checks.non_negative_integer("n_steps", n_steps)
 
         target = next_t - obs_t if self.predict_delta else next_t
-        self._store(torch.cat([obs_t, act_t], dim=-1), target)
-        self._update_statistics()
+        self.replay.add(torch.cat([obs_t, act_t], dim=-1), target)
+        if self.settings.standardise:
+            self._update_statistics()
+        if self.settings.fresh_optimizer:
+            self.optimizer = self._new_optimizer()
 
-        size = self._replay_size
-        inputs = self._replay_inputs[:size]
-        targets = self._replay_targets[:size]
+        inputs, targets = self.replay.inputs, self.replay.targets
+        size, batch_size = self.replay.size, self.settings.batch_size
         # Constant that turns the standardised NLL into the NLL in observation units.
         log_scale = torch.log(self.target_std).sum()
         losses = []
         with _flush_denormals():
             for _ in range(n_steps):
-                if size <= self.batch_size:
+                if size <= batch_size:
                     x, y = inputs, targets
                 else:
-                    idx = torch.randint(size, (self.batch_size,), generator=self._generator)
+                    idx = torch.randint(size, (batch_size,), generator=self._generator)
                     x, y = inputs[idx], targets[idx]
                 mean, log_var = self._heads(x[:, : self.obs_dim], x[:, self.obs_dim :])
                 y_std_units = (y - self.target_mean) / self.target_std
@@ -306,33 +324,16 @@ class GaussianDynamics(nn.Module):
                 losses.append(float(loss.detach() + log_scale))
         return losses
 
-    def _store(self, inputs: torch.Tensor, targets: torch.Tensor) -> None:
-        """Write rows into the ring buffer, overwriting the oldest ones when full."""
-        cap = self.replay_capacity
-        n = len(inputs)
-        if n >= cap:
-            self._replay_inputs[:] = inputs[-cap:]
-            self._replay_targets[:] = targets[-cap:]
-            self._replay_pos, self._replay_size = 0, cap
-            return
-        idx = (self._replay_pos + torch.arange(n)) % cap
-        self._replay_inputs[idx] = inputs
-        self._replay_targets[idx] = targets
-        self._replay_pos = (self._replay_pos + n) % cap
-        self._replay_size = min(self._replay_size + n, cap)
-
     def _update_statistics(self) -> None:
         """Standardisation statistics from everything in the replay."""
-        inputs = self._replay_inputs[: self._replay_size]
-        targets = self._replay_targets[: self._replay_size]
-        in_mean, in_std = _mean_std(inputs)
+        in_mean, in_std = _mean_std(self.replay.inputs)
         if self.discrete_actions:
             # One-hot columns are already on a unit scale; leave them as they are.
             in_mean[self.obs_dim :] = 0.0
             in_std[self.obs_dim :] = 1.0
         self.input_mean.copy_(in_mean)
         self.input_std.copy_(in_std)
-        t_mean, t_std = _mean_std(targets)
+        t_mean, t_std = _mean_std(self.replay.targets)
         self.target_mean.copy_(t_mean)
         self.target_std.copy_(t_std)
 
@@ -342,107 +343,35 @@ class GaussianDynamics(nn.Module):
         loaded from ``state_dict`` continues training exactly where it stopped.
         Everything here is tensors, numbers and containers, so
         ``torch.load(..., weights_only=True)`` reads it."""
-        size = self._replay_size
         return {
-            "replay_inputs": self._replay_inputs[:size].clone(),
-            "replay_targets": self._replay_targets[:size].clone(),
-            "replay_pos": self._replay_pos,
+            "replay": self.replay.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "generator": self._generator.get_state(),
         }
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        inputs, targets = state["replay_inputs"], state["replay_targets"]
-        size = len(inputs)
-        if size > self.replay_capacity or inputs.shape[1:] != self._replay_inputs.shape[1:]:
-            raise ValueError(
-                f"saved replay of shape {tuple(inputs.shape)} does not fit this model "
-                f"(capacity {self.replay_capacity}, input size {self._replay_inputs.shape[1]})"
-            )
-        self._replay_inputs.zero_()
-        self._replay_targets.zero_()
-        self._replay_inputs[:size] = inputs
-        self._replay_targets[:size] = targets
-        self._replay_size = size
-        self._replay_pos = int(state["replay_pos"])
+        self.replay.load_state_dict(state["replay"])
         self.optimizer.load_state_dict(state["optimizer"])
         self._generator.set_state(state["generator"])
 
     # ------------------------------------------------------------------ input checks
     def _check_obs(self, name: str, value: Any, n: int | None = None) -> torch.Tensor:
-        t = _as_float_tensor(name, value)
-        if t.ndim != 2 or t.shape[1] != self.obs_dim:
-            raise ValueError(f"{name} must have shape (N, {self.obs_dim}), got {tuple(t.shape)}")
-        if n is not None and len(t) != n:
-            raise ValueError(f"{name} has {len(t)} rows but obs has {n}")
-        if len(t) == 0:
-            raise ValueError(f"empty batch: {name} has no rows")
-        _check_finite(name, t)
-        return t
+        return transitions.observations(name, value, self.obs_dim, n)
 
     def _check_inputs(self, obs: Any, act: Any) -> tuple[torch.Tensor, torch.Tensor]:
         """Validated float32 ``obs`` (N, obs_dim) and encoded ``act`` (N, act_dim)."""
         obs_t = self._check_obs("obs", obs)
-        n = len(obs_t)
         if self.discrete_actions:
-            a = torch.as_tensor(np.asarray(act) if not torch.is_tensor(act) else act)
-            if a.ndim == 2 and a.shape[1] == 1:
-                a = a[:, 0]
-            if a.ndim != 1:
-                raise ValueError(
-                    f"discrete act must hold integer indices of shape (N,) or (N, 1), "
-                    f"got {tuple(a.shape)}"
-                )
-            if len(a) != n:
-                raise ValueError(f"act has {len(a)} rows but obs has {n}")
-            if a.is_floating_point():
-                _check_finite("act", a)
-                if not torch.equal(a, a.round()):
-                    raise ValueError("discrete act must hold integer indices, got fractions")
-            elif a.dtype == torch.bool or a.is_complex():
-                raise ValueError(f"discrete act must hold integer indices, got dtype {a.dtype}")
-            a = a.long()
-            if ((a < 0) | (a >= self.act_dim)).any():
-                raise ValueError(
-                    f"discrete act indices must lie in [0, {self.act_dim - 1}], "
-                    f"got values from {int(a.min())} to {int(a.max())}"
-                )
-            return obs_t, F.one_hot(a, self.act_dim).float()
-        a = _as_float_tensor("act", act)
-        if a.ndim == 1 and self.act_dim == 1:
-            a = a[:, None]
-        if a.ndim != 2 or a.shape[1] != self.act_dim:
-            raise ValueError(f"act must have shape (N, {self.act_dim}), got {tuple(a.shape)}")
-        if len(a) != n:
-            raise ValueError(f"act has {len(a)} rows but obs has {n}")
-        _check_finite("act", a)
-        return obs_t, a
+            return obs_t, transitions.one_hot_actions(act, self.act_dim, len(obs_t))
+        return obs_t, transitions.box_actions(act, self.act_dim, len(obs_t))
 
     def extra_repr(self) -> str:
         kind = "discrete" if self.discrete_actions else "continuous"
         return (
             f"obs_dim={self.obs_dim}, act_dim={self.act_dim} ({kind}), "
-            f"predict_delta={self.predict_delta}, replay={self._replay_size}/{self.replay_capacity}"
+            f"predict_delta={self.predict_delta}, standardise={self.settings.standardise}, "
+            f"replay={self.replay.size}/{self.replay.capacity}"
         )
-
-
-def _as_float_tensor(name: str, value: Any) -> torch.Tensor:
-    try:
-        if torch.is_tensor(value):
-            return value.detach().to(torch.float32)
-        return torch.as_tensor(np.asarray(value, dtype=np.float32))
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from err
-
-
-def _check_finite(name: str, t: torch.Tensor) -> None:
-    if not torch.isfinite(t).all():
-        raise ValueError(f"{name} contains NaN or inf")
-
-
-def _check_int(name: str, value: Any, minimum: int = 1) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
 
 def _mean_std(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -10,9 +10,8 @@ writing a density by hand.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
-import numpy as np
 import torch
 from gymnasium import spaces
 from torch import nn
@@ -28,35 +27,6 @@ def mlp(sizes: Sequence[int], activation: type[nn.Module] = nn.Tanh) -> nn.Seque
         if i < len(sizes) - 2:
             layers.append(activation())
     return nn.Sequential(*layers)
-
-
-def numpy_mlp(net: nn.Sequential) -> Callable[[np.ndarray], np.ndarray]:
-    """A numpy copy of a Linear/Tanh MLP's forward pass (weights frozen now).
-
-    Collecting a batch calls the policy once per step on a handful of rows,
-    where torch's per-call overhead is several times the arithmetic; a numpy
-    forward pass of the same weights costs a fraction of it. The result equals
-    the torch forward pass up to float32 rounding.
-    """
-    layers = []
-    for module in net:
-        if isinstance(module, nn.Linear):
-            weight = module.weight.detach().numpy().T.copy()
-            layers.append((weight, module.bias.detach().numpy().copy(), False))
-        elif isinstance(module, nn.Tanh):
-            weight, bias, _ = layers[-1]
-            layers[-1] = (weight, bias, True)
-        else:
-            raise TypeError(f"numpy_mlp supports Linear and Tanh layers, got {module}")
-
-    def forward(x: np.ndarray) -> np.ndarray:
-        for weight, bias, tanh in layers:
-            x = x @ weight + bias
-            if tanh:
-                np.tanh(x, out=x)
-        return x
-
-    return forward
 
 
 class GaussianPolicy(nn.Module):
@@ -88,18 +58,6 @@ class GaussianPolicy(nn.Module):
         normal = Normal(self.mean_net(obs), self.log_std.exp(), validate_args=False)
         return Independent(normal, 1, validate_args=False)
 
-    def numpy_sampler(self, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
-        """``obs (N, obs_dim) float32 -> actions (N, act_dim)`` drawn in numpy with
-        the current weights; the rollout's fast path (see :func:`numpy_mlp`)."""
-        mean = numpy_mlp(self.mean_net)
-        std = self.log_std.detach().exp().numpy().copy()
-
-        def sample(obs: np.ndarray) -> np.ndarray:
-            mu = mean(obs)
-            return (mu + std * rng.standard_normal(mu.shape, dtype=np.float32)).astype(np.float32)
-
-        return sample
-
 
 class CategoricalPolicy(nn.Module):
     """pi(a|s) = Categorical(softmax(logits(s))), logits a tanh MLP."""
@@ -114,20 +72,6 @@ class CategoricalPolicy(nn.Module):
     def forward(self, obs: torch.Tensor) -> Distribution:
         """(N, obs_dim) -> distribution over N integer actions."""
         return Categorical(logits=self.logits_net(obs), validate_args=False)
-
-    def numpy_sampler(self, rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
-        """``obs (N, obs_dim) float32 -> integer actions (N,)`` drawn in numpy by
-        inverting the cumulative probabilities (see :func:`numpy_mlp`)."""
-        logits_fn = numpy_mlp(self.logits_net)
-
-        def sample(obs: np.ndarray) -> np.ndarray:
-            logits = logits_fn(obs)
-            probs = np.exp(logits - logits.max(axis=1, keepdims=True))
-            cdf = np.cumsum(probs, axis=1)
-            u = rng.random((len(obs), 1)) * cdf[:, -1:]
-            return np.minimum((u > cdf).sum(axis=1), logits.shape[1] - 1).astype(np.int64)
-
-        return sample
 
 
 class ValueFunction(nn.Module):
@@ -154,24 +98,3 @@ def make_policy(
     if isinstance(action_space, spaces.Box) and len(action_space.shape) == 1:
         return GaussianPolicy(obs_dim, action_space.shape[0], hidden_sizes)
     raise ValueError(f"actions must be Discrete or a flat Box, got {action_space}")
-
-
-def flat_params(module: nn.Module) -> torch.Tensor:
-    """All parameters of ``module`` as one vector (a copy)."""
-    return torch.cat([p.data.reshape(-1) for p in module.parameters()])
-
-
-def set_flat_params(module: nn.Module, flat: torch.Tensor) -> None:
-    """Write a vector made by :func:`flat_params` back into ``module``."""
-    offset = 0
-    for p in module.parameters():
-        n = p.numel()
-        p.data.copy_(flat[offset : offset + n].view_as(p))
-        offset += n
-
-
-def env_action(action: np.ndarray, action_space: spaces.Space) -> np.ndarray:
-    """What the environment actually applies: Box actions clipped to bounds."""
-    if isinstance(action_space, spaces.Box):
-        return np.clip(action, action_space.low, action_space.high)
-    return action

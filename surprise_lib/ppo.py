@@ -7,15 +7,33 @@ makes several passes of minibatch Adam over the batch on
     rho = pi_theta(a|s) / pi_old(a|s),
 
 so no single step can move the policy far from the one that collected the
-data. Defaults follow garage's PPO: lr 2.5e-4, 10 epochs, minibatch 64,
-eps = 0.2.
+data. The defaults of :class:`PPOSettings` follow garage's PPO: lr 2.5e-4,
+10 epochs, minibatch 64, eps = 0.2.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
-from surprise_lib.rollout import minibatches
+from surprise_lib import checks
+from surprise_lib.learning import minibatches
+from surprise_lib.settings import Settings, setting
+
+
+@dataclass(frozen=True)
+class PPOSettings(Settings):
+    """The clipped-surrogate update of the PPO baseline."""
+
+    lr: float = setting(2.5e-4, checks.positive)
+    """Adam learning rate of the policy; 2.5e-4 (typical 1e-4 to 3e-3)"""
+    clip: float = setting(0.2, checks.positive)
+    """eps, the clipping range of the probability ratio; 0.2 (typical 0.1-0.3)"""
+    epochs: int = setting(10, checks.integer)
+    """passes over the batch per update; 10 (typical 3-20)"""
+    minibatch_size: int = setting(64, checks.integer)
+    """rows per Adam step; 64 (typical 32 to 4096)"""
 
 
 def ppo_step(
@@ -24,29 +42,29 @@ def ppo_step(
     obs: torch.Tensor,
     act: torch.Tensor,
     advantages: torch.Tensor,
-    clip: float = 0.2,
-    epochs: int = 10,
-    minibatch_size: int = 64,
+    settings: PPOSettings | None = None,
     generator: torch.Generator | None = None,
 ) -> float:
     """Update ``policy`` in place; returns the mean clipped objective of the last epoch.
 
     Args:
         obs, act, advantages: (N, obs_dim), (N, ...), (N,) the batch.
-        clip: eps, the clipping range of the probability ratio.
-        epochs, minibatch_size: passes over the batch and rows per Adam step.
+        settings: clipping range, epochs and minibatch size (:class:`PPOSettings`);
+            the optimiser's learning rate is set where it is built.
+        generator: draws the minibatch order.
     """
+    s = settings or PPOSettings()
     with torch.no_grad():
         old_logp = policy(obs).log_prob(act)
     total = 0.0
-    for _ in range(epochs):
+    for _ in range(s.epochs):
         total = 0.0
         batches = minibatches(
-            obs, act, old_logp, advantages, size=minibatch_size, generator=generator
+            obs, act, old_logp, advantages, size=s.minibatch_size, generator=generator
         )
         for o, a, logp, adv in batches:
             ratio = torch.exp(policy(o).log_prob(a) - logp)
-            objective = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
+            objective = torch.min(ratio * adv, ratio.clamp(1 - s.clip, 1 + s.clip) * adv).mean()
             optimizer.zero_grad(set_to_none=True)
             (-objective).backward()
             optimizer.step()

@@ -1,47 +1,126 @@
 """Sampling a batch of experience from N environment copies at once.
 
-One policy forward pass per step serves all copies. A copy whose episode ends
-(goal, track limit, torso limit, time limit) is reset on the spot, so every
-slot of a batch holds a real transition. With 500-step episodes and 500 steps
-per copy per batch this is garage's "whole episodes of batch_size steps" per
-epoch; an episode cut by the end of a batch is bootstrapped from the value
-function in GAE, continues in the next batch, and is reported when it ends.
+One policy forward pass per step serves all copies. The copies run with
+gymnasium's ``SAME_STEP`` autoreset: a copy whose episode ends (goal, track
+limit, torso limit, time limit) is reset within that step, and the true last
+observation comes back in ``info["final_obs"]``, so every slot of a batch
+holds a real transition. With 500-step episodes and 500 steps per copy per
+batch this is garage's "whole episodes of batch_size steps" per epoch; an
+episode cut by the end of a batch is bootstrapped from the value function in
+GAE, continues in the next batch, and is reported when it ends.
+
+The episode bookkeeping (return, length, whether any reward was earned) is
+three numpy arrays updated in place: gymnasium's ``RecordEpisodeStatistics``
+would add a dict per step and still not record "success".
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from torch import nn
 
-from surprise_lib.policies import env_action
+from surprise_lib.policies import CategoricalPolicy, GaussianPolicy
 
 
 def make_vec_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
-    """N copies of ``env_id``: this library's batched numpy environment where
-    it has one, else gymnasium's SyncVectorEnv.
-
-    Other packages' ``vector_entry_point`` environments are not used: the
-    sampler resets finished copies with ``reset_mask``, which they need not
-    support (gymnasium's own batched CartPole ignores it).
-    """
+    """N copies of ``env_id`` with ``SAME_STEP`` autoreset: this library's
+    batched numpy environment where it has one, else gymnasium's SyncVectorEnv."""
     spec = gym.spec(env_id)
-    ours = spec.namespace == "surprise_lib" and spec.vector_entry_point is not None
-    mode = "vector_entry_point" if ours else "sync"
-    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, **kwargs)
+    if spec.namespace == "surprise_lib" and spec.vector_entry_point is not None:
+        return gym.make_vec(
+            env_id,
+            num_envs=num_envs,
+            vectorization_mode="vector_entry_point",
+            autoreset_mode=AutoresetMode.SAME_STEP,
+            **kwargs,
+        )
+    return gym.make_vec(
+        env_id,
+        num_envs=num_envs,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+        **kwargs,
+    )
 
 
-def minibatches(
-    *tensors: torch.Tensor, size: int, generator: torch.Generator | None = None
-) -> Iterator[tuple[torch.Tensor, ...]]:
-    """One shuffled pass over equally long tensors, ``size`` rows at a time
-    (the last minibatch may be smaller); the same permutation for all."""
-    order = torch.randperm(tensors[0].shape[0], generator=generator)
-    yield from zip(*(t[order].split(size) for t in tensors), strict=True)
+def env_action(action: np.ndarray, action_space: spaces.Space) -> np.ndarray:
+    """What the environment actually applies: Box actions clipped to bounds."""
+    if isinstance(action_space, spaces.Box):
+        return np.clip(action, action_space.low, action_space.high)
+    return action
+
+
+def numpy_mlp(net: nn.Sequential) -> Callable[[np.ndarray], np.ndarray]:
+    """A numpy copy of a Linear/Tanh MLP's forward pass (weights frozen now).
+
+    Collecting a batch calls the policy once per step on a handful of rows,
+    where torch's per-call overhead is several times the arithmetic; a numpy
+    forward pass of the same weights costs a fraction of it. The result equals
+    the torch forward pass up to float32 rounding.
+    """
+    layers = []
+    for module in net:
+        if isinstance(module, nn.Linear):
+            weight = module.weight.detach().numpy().T.copy()
+            layers.append((weight, module.bias.detach().numpy().copy(), False))
+        elif isinstance(module, nn.Tanh):
+            weight, bias, _ = layers[-1]
+            layers[-1] = (weight, bias, True)
+        else:
+            raise TypeError(f"numpy_mlp supports Linear and Tanh layers, got {module}")
+
+    def forward(x: np.ndarray) -> np.ndarray:
+        for weight, bias, tanh in layers:
+            x = x @ weight + bias
+            if tanh:
+                np.tanh(x, out=x)
+        return x
+
+    return forward
+
+
+def action_sampler(
+    policy: nn.Module, rng: np.random.Generator
+) -> Callable[[np.ndarray], np.ndarray]:
+    """``obs (N, obs_dim) float32 -> actions`` drawn with ``rng`` from ``policy``'s
+    current weights: in numpy for this library's policies, through torch for
+    any other module that returns a distribution (which then draws from
+    torch's global generator)."""
+    if isinstance(policy, GaussianPolicy):
+        mean = numpy_mlp(policy.mean_net)
+        std = policy.log_std.detach().exp().numpy().copy()
+
+        def gaussian(obs: np.ndarray) -> np.ndarray:
+            mu = mean(obs)
+            return (mu + std * rng.standard_normal(mu.shape, dtype=np.float32)).astype(np.float32)
+
+        return gaussian
+    if isinstance(policy, CategoricalPolicy):
+        logits_fn = numpy_mlp(policy.logits_net)
+
+        def categorical(obs: np.ndarray) -> np.ndarray:
+            # Inverse-CDF draw from the softmax of the logits.
+            logits = logits_fn(obs)
+            probs = np.exp(logits - logits.max(axis=1, keepdims=True))
+            cdf = np.cumsum(probs, axis=1)
+            u = rng.random((len(obs), 1)) * cdf[:, -1:]
+            return np.minimum((u > cdf).sum(axis=1), logits.shape[1] - 1).astype(np.int64)
+
+        return categorical
+
+    def through_torch(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return policy(torch.from_numpy(obs)).sample().numpy()
+
+    return through_torch
 
 
 @dataclass
@@ -85,94 +164,111 @@ class Sampler:
     exactly one whole episode per copy.
 
     Args:
-        envs: a vector env with NEXT_STEP autoreset (ours or SyncVectorEnv).
-        seed: seeds the copies' start states (copy i gets seed + i).
+        envs: a vector env with ``SAME_STEP`` autoreset (see :func:`make_vec_env`).
+        action_seed: seeds the generator that draws the actions (an int or a
+            ``numpy.random.SeedSequence``).
+        reset_seed: seeds the copies' start states (copy i gets ``reset_seed + i``).
     """
 
-    def __init__(self, envs: gym.vector.VectorEnv, seed: int | None = None) -> None:
+    def __init__(
+        self,
+        envs: gym.vector.VectorEnv,
+        action_seed: int | np.random.SeedSequence | None = None,
+        reset_seed: int | None = None,
+    ) -> None:
+        mode = envs.metadata.get("autoreset_mode")
+        if mode != AutoresetMode.SAME_STEP:
+            raise ValueError(
+                f"Sampler needs a vector env with SAME_STEP autoreset, got {mode!r}; "
+                "build it with surprise_lib.rollout.make_vec_env"
+            )
         self.envs = envs
-        # Draws the actions of policies with a numpy fast path (see policies).
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(action_seed)
         n = envs.num_envs
-        self._obs, _ = envs.reset(seed=seed)
+        self._obs, _ = envs.reset(seed=reset_seed)
         self._return = np.zeros(n)
         self._length = np.zeros(n, dtype=np.int64)
         self._hit = np.zeros(n, dtype=bool)
         self.total_steps = 0
 
-    def collect(self, policy: torch.nn.Module, steps_per_env: int) -> Batch:
+    def collect(self, policy: nn.Module, steps_per_env: int) -> Batch:
         """Run ``policy`` for ``steps_per_env`` steps in every copy.
 
         ``policy`` maps (N, obs_dim) float32 observations to a distribution.
         """
-        envs = self.envs
-        n = envs.num_envs
+        envs, n = self.envs, self.envs.num_envs
         act_space = envs.single_action_space
-        obs_dim = envs.single_observation_space.shape[0]
         discrete = isinstance(act_space, spaces.Discrete)
         act_shape = () if discrete else act_space.shape
         act_dtype = np.int64 if discrete else np.float32
-
         # numpy buffers: writing a row costs a fraction of a torch index-assign.
-        obs_buf = np.empty((steps_per_env, n, obs_dim), dtype=np.float32)
-        next_buf = np.empty((steps_per_env, n, obs_dim), dtype=np.float32)
-        act_buf = np.empty((steps_per_env, n, *act_shape), dtype=act_dtype)
-        env_act_buf = np.empty((steps_per_env, n, *act_shape), dtype=act_dtype)
-        rew_buf = np.empty((steps_per_env, n), dtype=np.float32)
-        term_buf = np.empty((steps_per_env, n), dtype=bool)
-        done_buf = np.empty((steps_per_env, n), dtype=bool)
-        returns, lengths, success = [], [], []
+        shape = (steps_per_env, n)
+        obs_buf = np.empty((*shape, envs.single_observation_space.shape[0]), dtype=np.float32)
+        next_buf = np.empty_like(obs_buf)
+        act_buf = np.empty((*shape, *act_shape), dtype=act_dtype)
+        env_act_buf = np.empty_like(act_buf)
+        rew_buf = np.empty(shape, dtype=np.float32)
+        term_buf = np.empty(shape, dtype=bool)
+        done_buf = np.empty(shape, dtype=bool)
+        episodes: tuple[list, list, list] = ([], [], [])
 
-        # This library's policies sample in numpy (the weights are fixed for the
-        # whole batch); any other module returning a distribution works too.
-        if hasattr(policy, "numpy_sampler"):
-            draw = policy.numpy_sampler(self.rng)
-        else:
-
-            def draw(o: np.ndarray) -> np.ndarray:
-                with torch.no_grad():
-                    return policy(torch.from_numpy(o)).sample().numpy()
-
+        draw = action_sampler(policy, self.rng)
         obs = self._obs
         for t in range(steps_per_env):
             obs_buf[t] = obs
-            act = draw(obs_buf[t])
-            applied = env_action(act, act_space)
-            next_obs, reward, terminated, truncated, _ = envs.step(applied)
+            act_buf[t] = draw(obs_buf[t])
+            env_act_buf[t] = env_action(act_buf[t], act_space)
+            obs, reward, terminated, truncated, info = envs.step(env_act_buf[t])
             done = terminated | truncated
-
-            act_buf[t] = act
-            env_act_buf[t] = applied
-            next_buf[t] = next_obs
-            rew_buf[t] = reward
-            term_buf[t] = terminated
-            done_buf[t] = done
-
+            next_buf[t] = obs
+            rew_buf[t], term_buf[t], done_buf[t] = reward, terminated, done
             self._return += reward
             self._length += 1
             self._hit |= reward > 0
             if done.any():
-                for i in np.flatnonzero(done):
-                    returns.append(float(self._return[i]))
-                    lengths.append(int(self._length[i]))
-                    success.append(bool(self._hit[i]))
-                self._return[done], self._length[done], self._hit[done] = 0.0, 0, False
-                # Reset the finished copies now, so every slot is a real transition.
-                reset_obs, _ = envs.reset(options={"reset_mask": done})
-                next_obs = np.where(done[:, None], reset_obs, next_obs)
-            obs = next_obs
-        batch = Batch(
-            obs=torch.from_numpy(obs_buf),
-            act=torch.from_numpy(act_buf),
-            env_act=torch.from_numpy(env_act_buf),
-            next_obs=torch.from_numpy(next_buf),
-            reward=torch.from_numpy(rew_buf),
-            terminated=torch.from_numpy(term_buf),
-            done=torch.from_numpy(done_buf),
-            episode_returns=returns,
-            episode_lengths=lengths,
-            episode_success=success,
-        )
+                self._finish(done, info, next_buf[t], episodes)
         self._obs = obs
         self.total_steps += steps_per_env * n
-        return batch
+        return Batch(
+            *(torch.from_numpy(b) for b in (obs_buf, act_buf, env_act_buf, next_buf)),
+            *(torch.from_numpy(b) for b in (rew_buf, term_buf, done_buf)),
+            *episodes,
+        )
+
+    def _finish(self, done: np.ndarray, info: dict[str, Any], next_obs, episodes) -> None:
+        """Record the episodes that just ended and put their true last observation
+        (not the new start state) into ``next_obs``."""
+        rows = np.flatnonzero(done)
+        next_obs[rows] = np.stack(info["final_obs"][rows]).astype(np.float32)
+        episodes[0].extend(self._return[rows].tolist())
+        episodes[1].extend(self._length[rows].tolist())
+        episodes[2].extend(self._hit[rows].tolist())
+        self._return[rows], self._length[rows], self._hit[rows] = 0.0, 0, False
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue sampling exactly: the action generator,
+        the episode bookkeeping, the current observations and the environments'
+        own state (see :func:`surprise_lib.envs.vector_state`)."""
+        from surprise_lib.envs import vector_state
+
+        return {
+            "rng": self.rng.bit_generator.state,
+            "obs": torch.from_numpy(self._obs.copy()),
+            "return": torch.from_numpy(self._return.copy()),
+            "length": torch.from_numpy(self._length.copy()),
+            "hit": torch.from_numpy(self._hit.copy()),
+            "total_steps": self.total_steps,
+            "envs": vector_state(self.envs),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        from surprise_lib.envs import load_vector_state
+
+        self.rng.bit_generator.state = state["rng"]
+        self._obs = state["obs"].numpy().copy()
+        self._return = state["return"].numpy().copy()
+        self._length = state["length"].numpy().copy()
+        self._hit = state["hit"].numpy().copy()
+        self.total_steps = int(state["total_steps"])
+        load_vector_state(self.envs, state["envs"])

@@ -18,16 +18,22 @@ gradient attached: they are rewards, not losses.
 
 from __future__ import annotations
 
-import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from torch.distributions import kl_divergence
 
+from surprise_lib import checks
 from surprise_lib.dynamics import GaussianDynamics
 
-__all__ = ["shaped_reward", "student_surprise", "surprise_weight", "teacher_surprise"]
+__all__ = [
+    "ShapedReward",
+    "shaped_reward",
+    "student_surprise",
+    "surprise_weight",
+    "teacher_surprise",
+]
 
 
 def teacher_surprise(teacher: GaussianDynamics, obs: Any, act: Any, next_obs: Any) -> torch.Tensor:
@@ -62,9 +68,7 @@ def student_surprise(
             is not a positive integer.
     """
     _check_same_spaces(teacher, student)
-    if n_samples is not None and (
-        isinstance(n_samples, bool) or not isinstance(n_samples, int | np.integer) or n_samples < 1
-    ):
+    if n_samples is not None and not (checks.is_integer(n_samples) and n_samples >= 1):
         raise ValueError(f"n_samples must be None (exact KL) or an integer >= 1, got {n_samples!r}")
     with torch.no_grad():
         p_teacher = teacher(obs, act)
@@ -89,7 +93,7 @@ def surprise_weight(eta0: float, extrinsic_rewards: Any, *, absolute: bool = Fal
         ValueError: for a negative or non-finite ``eta0``, or rewards that are
             empty or not finite.
     """
-    eta0 = _check_eta("eta0", eta0)
+    eta0 = checks.non_negative("eta0", eta0)
     r = np.asarray(
         extrinsic_rewards.detach().cpu()
         if torch.is_tensor(extrinsic_rewards)
@@ -104,6 +108,24 @@ def surprise_weight(eta0: float, extrinsic_rewards: Any, *, absolute: bool = Fal
     return eta0 / max(1.0, mean)
 
 
+class ShapedReward(NamedTuple):
+    """The Teacher's reward and its parts, each (N,) with no gradient."""
+
+    reward: torch.Tensor
+    """``r_e + eta_T * teacher_surprise - eta_S * student_surprise``"""
+    extrinsic: torch.Tensor
+    """``r_e``, the environment's reward"""
+    teacher_surprise: torch.Tensor
+    """``-log P_phiT(s' | s, a)``"""
+    student_surprise: torch.Tensor | None
+    """``KL(P_phiT || P_phiS)``, or None when there is no Student model"""
+
+    @property
+    def intrinsic(self) -> torch.Tensor:
+        """The intrinsic part ``eta_T * teacher_surprise - eta_S * student_surprise``."""
+        return self.reward - self.extrinsic
+
+
 def shaped_reward(
     teacher: GaussianDynamics,
     student: GaussianDynamics | None,
@@ -115,23 +137,26 @@ def shaped_reward(
     eta_teacher: float,
     eta_student: float,
     n_samples: int | None = None,
-) -> torch.Tensor:
-    """The Teacher's reward ``r_e + eta_T * teacher surprise - eta_S * student surprise``, (N,).
+) -> ShapedReward:
+    """The Teacher's reward ``r_e + eta_T * teacher surprise - eta_S * student surprise``.
 
     Args:
         teacher, student: the two dynamics models. ``student`` may be ``None``
-            when ``eta_student`` is 0 (the surprise-maximisation baseline).
+            when ``eta_student`` is 0: the surprise-maximisation baseline, or
+            the first epoch, before the Student's model has seen any data.
         obs, act, next_obs: the Teacher's batch of N transitions.
         extrinsic_rewards: (N,) environment rewards of those transitions.
         eta_teacher, eta_student: the weights, usually from :func:`surprise_weight`.
         n_samples: passed to :func:`student_surprise` (``None``: exact KL).
 
+    Returns a :class:`ShapedReward`: ``.reward`` (N,) and the two surprises.
+
     Raises:
         ValueError: for negative weights, rewards of the wrong shape, a missing
             Student with a non-zero weight, or models over different spaces.
     """
-    eta_teacher = _check_eta("eta_teacher", eta_teacher)
-    eta_student = _check_eta("eta_student", eta_student)
+    eta_teacher = checks.non_negative("eta_teacher", eta_teacher)
+    eta_student = checks.non_negative("eta_student", eta_student)
     r_e = torch.as_tensor(
         np.asarray(extrinsic_rewards)
         if not torch.is_tensor(extrinsic_rewards)
@@ -150,20 +175,11 @@ def shaped_reward(
     if not torch.isfinite(r_e).all():
         raise ValueError("extrinsic_rewards contains NaN or inf")
     reward = r_e + eta_teacher * surprise_t
-    if student is not None and eta_student != 0.0:
-        reward = reward - eta_student * student_surprise(
-            teacher, student, obs, act, n_samples=n_samples
-        )
-    return reward
-
-
-def _check_eta(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    return value
+    surprise_s = None
+    if student is not None:
+        surprise_s = student_surprise(teacher, student, obs, act, n_samples=n_samples)
+        reward = reward - eta_student * surprise_s
+    return ShapedReward(reward, r_e, surprise_t, surprise_s)
 
 
 def _check_same_spaces(teacher: GaussianDynamics, student: GaussianDynamics) -> None:

@@ -12,8 +12,10 @@ batched numpy implementation registered as their ``vector_entry_point``::
     gym.make_vec("surprise_lib/CartPoleSwingUp-v0", num_envs=8,
                  vectorization_mode="vector_entry_point", x_limit=2.4)
 
-``HETEROGENEITY`` maps each experiment of the paper to the keyword arguments
-of the Teacher's and the Student's environment and the environment id.
+``EXPERIMENTS`` is the one table of the paper's experiments: each name maps
+to the keyword arguments of the Teacher's and the Student's environment and
+the environment id. ``IDENTICAL`` holds the three with identical agents,
+``HETEROGENEITY`` the Teacher/Student pairs that differ.
 """
 
 from __future__ import annotations
@@ -82,12 +84,22 @@ HETEROGENEITY: MappingProxyType[str, Heterogeneity] = MappingProxyType(
         "cartpole-xlimit-code": _pair({"x_limit": 2.4}, {"x_limit": 1.2}, CARTPOLE),
     }
 )
+IDENTICAL: MappingProxyType[str, Heterogeneity] = MappingProxyType(
+    {
+        "mountaincar": _pair({}, {}, MOUNTAINCAR),
+        "cartpole": _pair({}, {}, CARTPOLE),
+        "halfcheetah": _pair({}, {}, HALFCHEETAH),
+    }
+)
+EXPERIMENTS: MappingProxyType[str, Heterogeneity] = MappingProxyType({**IDENTICAL, **HETEROGENEITY})
 
 __all__ = [
     "CARTPOLE",
     "EPISODE_STEPS",
+    "EXPERIMENTS",
     "HALFCHEETAH",
     "HETEROGENEITY",
+    "IDENTICAL",
     "MOUNTAINCAR",
     "CartPoleSwingUpEnv",
     "CartPoleSwingUpVectorEnv",
@@ -96,3 +108,52 @@ __all__ = [
     "SparseMountainCarEnv",
     "SparseMountainCarVectorEnv",
 ]
+
+
+def vector_state(envs: Any) -> dict[str, Any]:
+    """The state of a vector env made by :func:`surprise_lib.rollout.make_vec_env`,
+    for checkpoints: a batched classic env saves its arrays and generators; a
+    ``SyncVectorEnv`` of MuJoCo copies saves each copy's positions,
+    velocities, simulation time, episode clock and start-state generator."""
+    if hasattr(envs, "get_state"):
+        return {"kind": "batched", "state": envs.get_state()}
+    copies = []
+    for env in envs.envs:
+        data = env.unwrapped.data
+        copies.append(
+            {
+                "qpos": data.qpos.copy(),
+                "qvel": data.qvel.copy(),
+                "time": float(data.time),
+                # The solver warm-starts from the last step's accelerations.
+                "qacc_warmstart": data.qacc_warmstart.copy(),
+                "elapsed": _time_limit(env)._elapsed_steps,
+                "rng": env.unwrapped.np_random.bit_generator.state,
+            }
+        )
+    return {"kind": "sync", "copies": copies, "autoreset": envs._autoreset_envs.copy()}
+
+
+def load_vector_state(envs: Any, state: dict[str, Any]) -> None:
+    """Restore what :func:`vector_state` saved into an env built the same way."""
+    if state["kind"] == "batched":
+        envs.set_state(state["state"])
+        return
+    if len(state["copies"]) != envs.num_envs:
+        raise ValueError(
+            f"saved state holds {len(state['copies'])} copies, this env {envs.num_envs}"
+        )
+    for env, saved in zip(envs.envs, state["copies"], strict=True):
+        base = env.unwrapped
+        base.set_state(saved["qpos"], saved["qvel"])
+        base.data.time = saved["time"]
+        base.data.qacc_warmstart[:] = saved["qacc_warmstart"]
+        _time_limit(env)._elapsed_steps = saved["elapsed"]
+        base.np_random.bit_generator.state = saved["rng"]
+    envs._autoreset_envs[:] = state["autoreset"]
+
+
+def _time_limit(env: Any) -> Any:
+    while not hasattr(env, "_elapsed_steps"):
+        env = env.env
+    return env

@@ -2,10 +2,17 @@
 
 It behaves like gymnasium's ``SyncVectorEnv`` over N single environments made
 with ``gym.make`` (which adds a ``TimeLimit``): sub-environment ``i`` draws its
-start states from its own generator, seeded ``seed + i``; an episode that ends
-is reset on the *next* call to ``step`` (gymnasium's ``NEXT_STEP`` autoreset),
-which then returns the start observation with reward 0. The tests check the
-two step for step, resets included.
+start states from its own generator, seeded ``seed + i``. Both of gymnasium's
+autoreset modes are offered, as ``SyncVectorEnv`` offers them:
+
+- ``NEXT_STEP`` (the default): an episode that ends is reset on the *next*
+  call to ``step``, which then returns the start observation with reward 0;
+- ``SAME_STEP``: it is reset within the step that ended it; the returned
+  observation is the new start state and ``info["final_obs"]`` (masked by
+  ``info["_final_obs"]``) holds the last observation of the finished episode.
+  Training uses this mode: every slot of a batch is then a real transition.
+
+The tests check both against ``SyncVectorEnv`` step for step, resets included.
 
 The only work per step is one call of a vectorised physics kernel; Python
 loops run only over the (rare) sub-environments that reset.
@@ -21,7 +28,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from surprise_lib.envs._checks import positive_int
+from surprise_lib.checks import integer
 
 
 class BatchedClassicEnv(VectorEnv):
@@ -42,10 +49,22 @@ class BatchedClassicEnv(VectorEnv):
         single_observation_space: spaces.Space,
         single_action_space: spaces.Space,
         max_episode_steps: int | None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ) -> None:
-        self.num_envs = positive_int("num_envs", num_envs)
+        self.num_envs = integer("num_envs", num_envs)
+        modes = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            self.autoreset_mode = None
+        if self.autoreset_mode not in modes:
+            raise ValueError(
+                f"autoreset_mode must be one of {', '.join(m.value for m in modes)}; "
+                f"got {autoreset_mode!r}"
+            )
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         if max_episode_steps is not None:
-            positive_int("max_episode_steps", max_episode_steps)
+            integer("max_episode_steps", max_episode_steps)
         self.max_episode_steps = max_episode_steps
         self.single_observation_space = single_observation_space
         self.single_action_space = single_action_space
@@ -56,6 +75,9 @@ class BatchedClassicEnv(VectorEnv):
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._needs_reset = np.zeros(num_envs, dtype=bool)
         self._started = False
+
+    #: names of the array attributes that hold the physical state (saved by get_state)
+    _state_names: tuple[str, ...] = ()
 
     # -- hooks ---------------------------------------------------------------
     def _reset_rows(self, rows: np.ndarray, rngs: list[np.random.Generator]) -> None:
@@ -118,6 +140,8 @@ class BatchedClassicEnv(VectorEnv):
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
 
+        if self.autoreset_mode == AutoresetMode.SAME_STEP:
+            return self._step_same(actions, rewards, truncated)
         resetting = self._needs_reset
         if resetting.any():
             stepping = np.flatnonzero(~resetting)
@@ -133,3 +157,50 @@ class BatchedClassicEnv(VectorEnv):
                 truncated[stepping] = self._elapsed[stepping] >= self.max_episode_steps
         self._needs_reset = terminated | truncated
         return self._observe(), rewards, terminated, truncated, {}
+
+    def _step_same(self, actions, rewards, truncated):
+        """``SAME_STEP`` autoreset: step every row, then reset the finished ones."""
+        rewards[:], terminated = self._advance(actions, slice(None))
+        self._elapsed += 1
+        if self.max_episode_steps is not None:
+            truncated[:] = self._elapsed >= self.max_episode_steps
+        done = terminated | truncated
+        obs = self._observe()
+        info: dict[str, Any] = {}
+        if done.any():
+            rows = np.flatnonzero(done)
+            info = {"final_obs": obs.copy(), "_final_obs": done}
+            self._reset_rows(rows, [self._rngs[i] for i in rows])
+            self._elapsed[rows] = 0
+            obs = self._observe()
+        return obs, rewards, terminated, truncated, info
+
+    # -- saving --------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """The physical state, episode clocks and every copy's start-state
+        generator: enough for :meth:`set_state` to continue bit for bit."""
+        return {
+            "arrays": {name: getattr(self, name).copy() for name in self._state_names},
+            "elapsed": self._elapsed.copy(),
+            "needs_reset": self._needs_reset.copy(),
+            "started": self._started,
+            "rngs": [None if rng is None else rng.bit_generator.state for rng in self._rngs],
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        for name in self._state_names:
+            value = np.asarray(state["arrays"][name])
+            if value.shape != getattr(self, name).shape:
+                raise ValueError(
+                    f"saved {name} has shape {value.shape}, this env {getattr(self, name).shape}"
+                )
+            setattr(self, name, value.copy())
+        self._elapsed = np.asarray(state["elapsed"]).copy()
+        self._needs_reset = np.asarray(state["needs_reset"]).copy()
+        self._started = bool(state["started"])
+        for i, rng_state in enumerate(state["rngs"]):
+            if rng_state is None:
+                self._rngs[i] = None
+            else:
+                self._rngs[i], _ = seeding.np_random(0)
+                self._rngs[i].bit_generator.state = rng_state

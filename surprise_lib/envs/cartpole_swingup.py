@@ -31,9 +31,10 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+from gymnasium.vector import AutoresetMode
 
+from surprise_lib.checks import no_unknown, positive
 from surprise_lib.envs._batched import BatchedClassicEnv
-from surprise_lib.envs._checks import no_unknown, positive
 
 GRAVITY = 9.8
 CART_MASS = 1.0
@@ -158,6 +159,8 @@ class CartPoleSwingUpEnv(CartPoleEnv):
 class CartPoleSwingUpVectorEnv(BatchedClassicEnv):
     """N cart-pole swing-ups stepped together in numpy; see :mod:`._batched`."""
 
+    _state_names = ("_state",)
+
     def __init__(
         self,
         num_envs: int,
@@ -165,9 +168,12 @@ class CartPoleSwingUpVectorEnv(BatchedClassicEnv):
         pole_mass: float = DEFAULT_POLE_MASS,
         max_episode_steps: int | None = 500,
         render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **unknown,
     ) -> None:
-        no_unknown("CartPoleSwingUp (vector)", unknown, (*_KWARGS, "max_episode_steps"))
+        no_unknown(
+            "CartPoleSwingUp (vector)", unknown, (*_KWARGS, "max_episode_steps", "autoreset_mode")
+        )
         if render_mode is not None:
             raise ValueError(
                 f"the batched CartPoleSwingUp does not render; got render_mode={render_mode!r}, "
@@ -175,7 +181,9 @@ class CartPoleSwingUpVectorEnv(BatchedClassicEnv):
             )
         self.x_limit = positive("x_limit", x_limit)
         self.pole_mass = positive("pole_mass", pole_mass)
-        super().__init__(num_envs, OBSERVATION_SPACE, ACTION_SPACE, max_episode_steps)
+        super().__init__(
+            num_envs, OBSERVATION_SPACE, ACTION_SPACE, max_episode_steps, autoreset_mode
+        )
         self._state = np.zeros((num_envs, 4))
 
     def _check_actions(self, actions: Any) -> np.ndarray:

@@ -23,7 +23,7 @@ from typing import Any
 import gymnasium as gym
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
-from surprise_lib.envs._checks import no_unknown, positive, positive_or_none
+from surprise_lib.checks import no_unknown, positive, positive_or_none
 
 DISTANCE = 5.0
 _KWARGS = ("head_angle_limit", "reset_noise_scale", "render_mode", "width", "height")

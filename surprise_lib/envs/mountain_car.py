@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
+from gymnasium.vector import AutoresetMode
 
+from surprise_lib.checks import no_unknown, positive
 from surprise_lib.envs._batched import BatchedClassicEnv
-from surprise_lib.envs._checks import no_unknown, positive
 
 MIN_POSITION = -1.2
 MAX_POSITION = 0.6
@@ -145,22 +146,29 @@ class SparseMountainCarVectorEnv(BatchedClassicEnv):
     vectorization_mode="vector_entry_point", power=...)`` builds one.
     """
 
+    _state_names = ("_pos", "_vel", "_fresh")
+
     def __init__(
         self,
         num_envs: int,
         power: float = DEFAULT_POWER,
         max_episode_steps: int | None = 500,
         render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **unknown,
     ) -> None:
-        no_unknown("SparseMountainCar (vector)", unknown, (*_KWARGS, "max_episode_steps"))
+        no_unknown(
+            "SparseMountainCar (vector)", unknown, (*_KWARGS, "max_episode_steps", "autoreset_mode")
+        )
         if render_mode is not None:
             raise ValueError(
                 f"the batched MountainCar does not render; got render_mode={render_mode!r}, "
                 "allowed: None (render a single environment instead)"
             )
         self.power = positive("power", power)
-        super().__init__(num_envs, OBSERVATION_SPACE, ACTION_SPACE, max_episode_steps)
+        super().__init__(
+            num_envs, OBSERVATION_SPACE, ACTION_SPACE, max_episode_steps, autoreset_mode
+        )
         self._pos = np.zeros(num_envs)
         self._vel = np.zeros(num_envs)
         self._fresh = np.ones(num_envs, dtype=bool)

@@ -1,0 +1,107 @@
+"""What every learner shares: advantages, shuffled minibatches, the value fit.
+
+- :func:`gae`, generalised advantage estimation on time-major batches, and
+  :func:`centre`, garage's advantage normalisation;
+- :func:`minibatches`, one shuffled pass over equally long tensors (the value
+  fit, PPO and behaviour cloning all draw their rows with it);
+- :class:`ValueSettings` and :func:`fit_value_function`, the regression of
+  V(s) on the GAE returns by minibatch Adam.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from surprise_lib import checks
+from surprise_lib.settings import Settings, setting
+
+
+def gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    next_values: torch.Tensor,
+    terminated: torch.Tensor,
+    done: torch.Tensor,
+    gamma: float = 0.99,
+    lam: float = 0.98,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimation on time-major (T, N) tensors.
+
+    ``delta_t = r_t + gamma * V(s_{t+1}) * (1 - terminated_t) - V(s_t)`` and
+    ``A_t = delta_t + gamma * lam * (1 - done_t) * A_{t+1}``. A terminated step
+    has no future value; a truncated one (time limit, or the batch's last
+    step) keeps ``V(s_{t+1})`` as its bootstrap but does not pass advantage
+    back across the episode boundary.
+
+    Returns ``(advantages, returns)`` with ``returns = advantages + values``,
+    the value function's regression targets.
+    """
+    not_terminal = (~terminated).to(rewards.dtype)
+    deltas = rewards + gamma * next_values * not_terminal - values
+    # The backward recursion runs in numpy: per step it touches only N numbers,
+    # where torch's per-call overhead would dominate.
+    deltas_np = deltas.detach().numpy()
+    carry = gamma * lam * (~done).numpy()
+    advantages = np.empty_like(deltas_np)
+    running = np.zeros_like(deltas_np[0])
+    for t in range(len(deltas_np) - 1, -1, -1):
+        running = deltas_np[t] + carry[t] * running
+        advantages[t] = running
+    advantages = torch.from_numpy(advantages)
+    return advantages, advantages + values
+
+
+def centre(advantages: torch.Tensor) -> torch.Tensor:
+    """Advantages rescaled to mean 0 and standard deviation 1 (garage's
+    ``center_adv``)."""
+    return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+
+def minibatches(
+    *tensors: torch.Tensor, size: int, generator: torch.Generator | None = None
+) -> Iterator[tuple[torch.Tensor, ...]]:
+    """One shuffled pass over equally long tensors, ``size`` rows at a time
+    (the last minibatch may be smaller); the same permutation for all."""
+    order = torch.randperm(tensors[0].shape[0], generator=generator)
+    yield from zip(*(t[order].split(size) for t in tensors), strict=True)
+
+
+@dataclass(frozen=True)
+class ValueSettings(Settings):
+    """The value function V(s) and its regression on the GAE returns."""
+
+    hidden_sizes: tuple[int, ...] = setting((128, 128), checks.widths)
+    """hidden tanh layers of the value MLP; garage's (128, 128)"""
+    lr: float = setting(2.5e-4, checks.positive)
+    """Adam learning rate of the value fit; 2.5e-4 (typical 1e-4 to 1e-3)"""
+    epochs: int = setting(10, checks.integer)
+    """passes over the batch per value fit; 10 (typical 1 to 20)"""
+    minibatch_size: int = setting(64, checks.integer)
+    """rows per Adam step of the value fit; 64 (typical 32 to 1024)"""
+
+
+def fit_value_function(
+    value_fn: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    obs: torch.Tensor,
+    returns: torch.Tensor,
+    settings: ValueSettings | None = None,
+    generator: torch.Generator | None = None,
+) -> float:
+    """Regress ``value_fn(obs)`` (N,) on ``returns`` (N,) by minibatch Adam;
+    returns the last epoch's mean squared error."""
+    settings = settings or ValueSettings()
+    last_epoch = torch.zeros(())
+    for _ in range(settings.epochs):
+        last_epoch = torch.zeros(())
+        for x, y in minibatches(obs, returns, size=settings.minibatch_size, generator=generator):
+            loss = torch.nn.functional.mse_loss(value_fn(x), y)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            last_epoch += loss.detach() * len(x)
+    return last_epoch.item() / obs.shape[0]
