@@ -1,0 +1,153 @@
+"""The book's recurring figures: titled, labelled, with legends, and the
+mean ± std band of the learning curves equal to numbers computed by hand."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.colors import LogNorm, to_hex
+
+from surprise_lib import plots
+
+
+@pytest.fixture(autouse=True)
+def close_figures():
+    yield
+    plt.close("all")
+
+
+def tiny_runs() -> pd.DataFrame:
+    """Two methods, two seeds, three epochs."""
+    rows = []
+    for method, offset in [("ours", 0.0), ("surprise", 10.0)]:
+        for seed, teacher in [(0, [0.0, 50.0, 100.0]), (1, [0.0, 0.0, 50.0])]:
+            for epoch, ret in enumerate(teacher):
+                rows.append(
+                    {"epoch": epoch, "seed": seed, "method": method,
+                     "teacher_return": ret + offset, "student_return": ret / 2}
+                )  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def assert_labelled(ax) -> None:
+    assert ax.get_title()
+    assert ax.get_xlabel() and ax.get_ylabel()
+    legend = ax.get_legend()
+    assert legend is not None and [t.get_text() for t in legend.get_texts()]
+
+
+def test_colours_are_the_books():
+    assert plots.TEACHER == "#1f77b4" and plots.STUDENT == "#d62728"
+    assert plots.TEACHER not in plots.OTHERS and plots.STUDENT not in plots.OTHERS
+
+
+def test_style_sets_rcparams():
+    plots.style()
+    assert matplotlib.rcParams["axes.grid"] is True
+    assert matplotlib.rcParams["figure.dpi"] == 90
+
+
+@pytest.mark.parametrize(
+    ("value", "expected"),
+    [(None, False), ("", False), ("0", False), ("false", False), ("1", True), ("yes", True)],
+)
+def test_quick_reads_the_environment(monkeypatch, value, expected):
+    if value is None:
+        monkeypatch.delenv("SURPRISE_QUICK", raising=False)
+    else:
+        monkeypatch.setenv("SURPRISE_QUICK", value)
+    assert plots.quick() is expected
+
+
+def test_mean_std_by_hand():
+    stats = plots.mean_std(tiny_runs().query("method == 'ours'"), "teacher_return")
+    np.testing.assert_allclose(stats["mean"], [0.0, 25.0, 75.0])
+    # sample standard deviation of two values a, b is |a - b| / sqrt(2)
+    np.testing.assert_allclose(stats["std"], [0.0, 50 / np.sqrt(2), 50 / np.sqrt(2)])
+    assert list(stats["n"]) == [2, 2, 2]
+
+
+def test_mean_std_of_one_seed_has_no_spread():
+    stats = plots.mean_std(tiny_runs().query("seed == 0 and method == 'ours'"), "teacher_return")
+    assert (stats["std"] == 0).all()
+
+
+def test_learning_curves_lines_and_bands():
+    ax = plots.learning_curves(tiny_runs())
+    assert_labelled(ax)
+    assert len(ax.get_lines()) == 4  # 2 methods x Teacher and Student
+    ours_teacher = ax.get_lines()[0]
+    np.testing.assert_allclose(ours_teacher.get_ydata(), [0.0, 25.0, 75.0])
+    assert to_hex(ours_teacher.get_color()) == plots.TEACHER
+    assert to_hex(ax.get_lines()[1].get_color()) == plots.STUDENT
+    assert ax.get_lines()[2].get_linestyle() != ours_teacher.get_linestyle()
+    # The first band is mean -/+ std of the Teacher's return of "ours".
+    band = ax.collections[0].get_paths()[0].vertices
+    half = 50 / np.sqrt(2)
+    for x, (mean, std) in enumerate([(0.0, 0.0), (25.0, half), (75.0, half)]):
+        at_x = band[np.isclose(band[:, 0], x), 1]
+        np.testing.assert_allclose(sorted({*at_x.round(9)}), sorted({mean - std, mean + std}))
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "ours: teacher_return" in labels
+
+
+def test_learning_curves_one_column_colours_groups():
+    colours = {"ours": plots.TEACHER, "surprise": plots.OTHERS[0]}
+    ax = plots.learning_curves(tiny_runs(), "teacher_return", colours=colours,
+                               labels={"ours": "balancing"})  # fmt: skip
+    assert_labelled(ax)
+    assert [to_hex(line.get_color()) for line in ax.get_lines()] == list(colours.values())
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["balancing", "surprise"]
+    np.testing.assert_allclose(ax.get_lines()[1].get_ydata(), [10.0, 35.0, 85.0])
+
+
+def test_phase_portrait_coloured_by_force():
+    rng = np.random.default_rng(0)
+    obs = np.c_[rng.uniform(-1.2, 0.6, 50), rng.uniform(-0.07, 0.07, 50)]
+    force = rng.uniform(-2, 2, 50)
+    ax = plots.phase_portrait(obs, force, legend="demonstrations")
+    assert_labelled(ax)
+    assert ax.get_xlim() == plots.POSITION and ax.get_ylim() == plots.VELOCITY
+    points = ax.collections[0]
+    norm = points.norm
+    assert norm.vmin == -norm.vmax == -np.abs(force).max()
+    assert len(ax.figure.axes) == 2  # the colour bar
+    assert ax.figure.axes[1].get_ylabel() == "force"
+
+
+def test_phase_portrait_plain_points():
+    ax = plots.phase_portrait(np.zeros((3, 2)), legend="states", title="t", colorbar=False)
+    assert_labelled(ax)
+    assert len(ax.figure.axes) == 1
+
+
+def test_grid_round_trip():
+    X, V, grid = plots.mountaincar_grid(7)
+    assert X.shape == V.shape == (7, 7) and grid.shape == (49, 2) and grid.dtype == np.float32
+    np.testing.assert_array_equal(grid[:, 0].reshape(X.shape), X.astype(np.float32))
+    assert grid[:, 0].min() == pytest.approx(-1.2) and grid[:, 1].max() == pytest.approx(0.07)
+
+
+def test_surprise_map_log_scale_and_seen_states():
+    X, V, grid = plots.mountaincar_grid(10)
+    values = np.exp(grid[:, 0] * 3)
+    values[0] = -1.0  # a negative estimate is drawn at the bottom of the scale
+    ax = plots.surprise_map(X, V, values, seen=grid[:5])
+    assert_labelled(ax)
+    mesh = ax.collections[0]
+    assert isinstance(mesh.norm, LogNorm)
+    assert mesh.get_array().min() >= mesh.norm.vmin > 0
+    assert ax.figure.axes[1].get_ylabel().startswith("surprise")
+
+
+def test_state_map_into_given_axes():
+    X, V, grid = plots.mountaincar_grid(5)
+    fig, (a, b) = plt.subplots(1, 2)
+    out = plots.state_map(X, V, grid[:, 1], ax=b, label="force", title="mean action")
+    assert out is b and b.get_title() == "mean action" and a.get_title() == ""
