@@ -119,8 +119,8 @@ class DynamicsSettings(Settings):
     """standardise inputs and targets with the replay's statistics (book) or not (authors)"""
     log_var_bounds: tuple[float, float] = setting((-2.0, 2.0), checks.bounds)
     """soft bounds of the log-variance, in the units the network predicts; authors (-2, 2)"""
-    lr: float = setting(1e-4, checks.positive)
-    """Adam learning rate; the paper's 1e-4 (typical 1e-4 to 1e-3)"""
+    lr: float = setting(1e-4, checks.non_negative)
+    """Adam learning rate (0 freezes the weights); the paper's 1e-4 (typical 1e-4 to 1e-3)"""
     steps_per_fit: int = setting(10, checks.non_negative_integer)
     """Adam steps per fit; the paper's 10 (the authors' code 30)"""
     batch_size: int = setting(256, checks.integer)

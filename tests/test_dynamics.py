@@ -7,16 +7,38 @@ from __future__ import annotations
 import copy
 import io
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
-from surprise_lib.dynamics import GaussianDynamics, gaussian_nll, soft_clamp
+from surprise_lib.dynamics import (
+    AUTHORS_MODEL,
+    BOOK_MODEL,
+    DynamicsSettings,
+    GaussianDynamics,
+    gaussian_nll,
+    soft_clamp,
+)
 
 torch.set_num_threads(1)
 
 SMALL = (16, 16)
+
+
+def make_model(obs_dim=2, act_dim=1, hidden=SMALL, *, discrete_actions=False, seed=None,
+               base=BOOK_MODEL, **settings):  # fmt: skip
+    """A model with ``base``'s settings (the book's standardised model unless
+    a test says otherwise) and ``settings`` changed."""
+    return GaussianDynamics(
+        obs_dim,
+        act_dim,
+        hidden,
+        discrete_actions=discrete_actions,
+        settings=replace(base, **settings),
+        seed=seed,
+    )
 
 
 def nll_by_formula(mean, std, x):
@@ -35,7 +57,7 @@ def random_batch(n, obs_dim=2, act_dim=1, seed=0):
 
 def fitted_model(**kwargs):
     torch.manual_seed(0)
-    model = GaussianDynamics(2, 1, SMALL, **kwargs)
+    model = make_model(2, 1, SMALL, **kwargs)
     model.fit(*random_batch(300))
     return model
 
@@ -80,7 +102,7 @@ def test_fit_reports_the_nll_of_its_batch():
     step uses all of them, so every reported loss equals the mean closed-form NLL
     of the data in observation units (rel. 1e-4)."""
     torch.manual_seed(0)
-    model = GaussianDynamics(2, 1, SMALL, lr=0.0, steps_per_fit=3)
+    model = make_model(2, 1, SMALL, lr=0.0, steps_per_fit=3)
     obs, act, next_obs = random_batch(100)
     losses = model.fit(obs, act, next_obs)
     assert len(losses) == 3
@@ -94,7 +116,7 @@ def test_fit_lowers_the_loss():
     """Two hundred Adam steps at lr 1e-3 lower the NLL of a nearly noiseless linear
     map by at least 1 nat (measured: about 2.5)."""
     torch.manual_seed(0)
-    model = GaussianDynamics(2, 1, SMALL, lr=1e-3)
+    model = make_model(2, 1, SMALL, lr=1e-3)
     obs, act, _ = random_batch(500)
     next_obs = obs + 0.3 * obs.flip(-1) + 0.5 * act + 0.01 * torch.randn(500, 2)
     losses = model.fit(obs, act, next_obs, n_steps=200)
@@ -127,7 +149,7 @@ def test_recovers_linear_gaussian_system(predict_delta):
     - the held-out NLL is within 0.1 nats of the true model's (measured about 0.02)."""
     g = torch.Generator().manual_seed(0)
     obs, act, next_obs = linear_gaussian(20_000, g)
-    model = GaussianDynamics(2, 1, lr=1e-3, seed=0, predict_delta=predict_delta)
+    model = make_model(2, 1, None, lr=1e-3, seed=0, predict_delta=predict_delta)
     model.fit(obs, act, next_obs, n_steps=1500)
 
     test_obs, test_act, test_next = linear_gaussian(2000, g)
@@ -189,7 +211,7 @@ def test_discrete_actions_are_one_hot_encoded():
     obs = torch.randn(2000, 5, generator=g)
     act = torch.randint(0, 2, (2000,), generator=g)
     next_obs = obs + (2.0 * act[:, None] - 1.0) + 0.05 * torch.randn(2000, 5, generator=g)
-    model = GaussianDynamics(5, 2, SMALL, discrete_actions=True, lr=3e-3)
+    model = make_model(5, 2, SMALL, discrete_actions=True, lr=3e-3)
     model.fit(obs, act, next_obs, n_steps=400)
     # observation columns are standardised, the one-hot columns left as they are
     torch.testing.assert_close(model.input_mean[:5], obs.mean(0))
@@ -223,9 +245,9 @@ def _assert_same_state(a: bytes, model):
     assert before.keys() == after.keys()
     for key in before:
         if key.endswith("_extra_state"):
-            for part in ("replay_inputs", "replay_targets"):
-                assert torch.equal(before[key][part], after[key][part])
-            assert before[key]["replay_pos"] == after[key]["replay_pos"]
+            for part in ("inputs", "targets"):
+                assert torch.equal(before[key]["replay"][part], after[key]["replay"][part])
+            assert before[key]["replay"]["pos"] == after[key]["replay"]["pos"]
             assert (
                 before[key]["optimizer"]["state"].keys() == after[key]["optimizer"]["state"].keys()
             )
@@ -290,7 +312,7 @@ def test_bad_input_raises_and_leaves_model_untouched(case):
 def test_bad_discrete_actions(act, message):
     """Out-of-range, fractional, mis-shaped, NaN or mis-counted discrete actions raise."""
     torch.manual_seed(0)
-    model = GaussianDynamics(2, 2, SMALL, discrete_actions=True)
+    model = make_model(2, 2, SMALL, discrete_actions=True)
     model.fit(torch.zeros(4, 2), torch.tensor([0, 1, 0, 1]), torch.ones(4, 2))
     before = _snapshot(model)
     with pytest.raises(ValueError, match=message):
@@ -307,16 +329,21 @@ def test_bad_discrete_actions(act, message):
         {"log_var_bounds": (1.0, -1.0)},
         {"log_var_bounds": (-math.inf, 1.0)},
         {"lr": -1e-3},
+        {"lr": math.nan},
         {"batch_size": 0},
         {"replay_capacity": 0},
         {"steps_per_fit": -1},
     ],
 )
 def test_bad_constructor_arguments(kwargs):
-    """Nonsensical hyperparameters raise ValueError at construction."""
-    args = {"obs_dim": 2, "act_dim": 1, **kwargs}
-    with pytest.raises(ValueError):
-        GaussianDynamics(**args)
+    """Nonsensical hyperparameters raise a ValueError naming them at construction
+    (sizes by the model, the rest by its settings)."""
+    name = next(iter(kwargs))
+    with pytest.raises(ValueError, match=name):
+        if name in ("obs_dim", "hidden_sizes"):
+            GaussianDynamics(**{"obs_dim": 2, "act_dim": 1, **kwargs})
+        else:
+            DynamicsSettings(**kwargs)
 
 
 # --------------------------------------------------------------------------- replay
@@ -326,22 +353,22 @@ def test_replay_keeps_the_most_recent_transitions():
     """A capacity-100 replay fed 60 + 60 + 60 transitions holds exactly the last 100;
     a single batch larger than the capacity keeps its last 100 rows."""
     torch.manual_seed(0)
-    model = GaussianDynamics(2, 1, SMALL, replay_capacity=100, steps_per_fit=1)
+    model = make_model(2, 1, SMALL, replay_capacity=100, steps_per_fit=1)
     obs = torch.arange(360, dtype=torch.float32).reshape(180, 2)
     act = torch.zeros(180, 1)
     for i in range(3):
         sl = slice(60 * i, 60 * (i + 1))
         model.fit(obs[sl], act[sl], obs[sl] + 1)
         assert model.replay_size == min(60 * (i + 1), 100)
-    kept = model.get_extra_state()["replay_inputs"][:, 0]
+    kept = model.get_extra_state()["replay"]["inputs"][:, 0]
     assert sorted(kept.tolist()) == obs[80:, 0].tolist()
     # the standardisation statistics describe what is kept
     torch.testing.assert_close(model.input_mean[:2], obs[80:].mean(0))
 
-    model2 = GaussianDynamics(2, 1, SMALL, replay_capacity=100, steps_per_fit=1)
+    model2 = make_model(2, 1, SMALL, replay_capacity=100, steps_per_fit=1)
     model2.fit(obs, act, obs + 1)
     assert model2.replay_size == 100
-    kept2 = model2.get_extra_state()["replay_inputs"][:, 0]
+    kept2 = model2.get_extra_state()["replay"]["inputs"][:, 0]
     assert sorted(kept2.tolist()) == obs[80:, 0].tolist()
 
 
@@ -358,7 +385,7 @@ def test_state_dict_round_trip_gives_identical_outputs_and_training():
     torch.save(model.state_dict(), buf)
     buf.seek(0)
     torch.manual_seed(123)  # a different initialisation, overwritten by the load
-    clone = GaussianDynamics(2, 1, SMALL, batch_size=64)
+    clone = make_model(2, 1, SMALL, batch_size=64)
     clone.load_state_dict(torch.load(buf, weights_only=True))
 
     obs, act, next_obs = random_batch(50, seed=2)
@@ -374,7 +401,7 @@ def test_state_dict_round_trip_gives_identical_outputs_and_training():
 
 
 def _train(seed=None):
-    model = GaussianDynamics(2, 1, SMALL, batch_size=32, seed=seed)
+    model = make_model(2, 1, SMALL, batch_size=32, seed=seed)
     losses = []
     for i in range(3):
         losses += model.fit(*random_batch(100, seed=i))
@@ -410,3 +437,63 @@ def test_deepcopy_is_independent():
     twin.fit(*random_batch(50, seed=4))
     _assert_same_state(before, model)
     assert twin.replay_size == model.replay_size + 50
+
+
+# --------------------------------------------------------------------------- the authors' model
+
+
+def _heads_by_hand(model, obs, act):
+    """The authors' regressor written out: raw inputs through the ReLU layers,
+    the mean of s' itself, the log-variance bent into [-2, 2] by two softplus
+    hinges."""
+    x = torch.cat([obs, act], dim=-1)
+    for layer in model.body:
+        x = layer(x)
+    mean = model.mean_head(x)
+    raw = model.log_var_head(x)
+    softplus = torch.nn.functional.softplus
+    upper = 2.0 - softplus(2.0 - raw)
+    return mean, -2.0 + softplus(upper + 2.0)
+
+
+def test_authors_model_nll_and_kl_by_hand():
+    """On a tiny batch the authors' model (the default settings) predicts s'
+    with no standardisation: its NLL and the KL between two such models equal
+    the formulas written out by hand, and fitting never rescales anything."""
+    assert DynamicsSettings() == AUTHORS_MODEL
+    assert (AUTHORS_MODEL.predict_delta, AUTHORS_MODEL.standardise) == (False, False)
+    assert AUTHORS_MODEL.log_var_bounds == (-2.0, 2.0)
+    teacher = GaussianDynamics(2, 1, (8,), seed=0)
+    student = GaussianDynamics(2, 1, (8,), seed=1)
+    obs, act, next_obs = random_batch(5, seed=7)
+    obs, next_obs = 3.0 * obs + 10.0, 3.0 * next_obs + 10.0  # far from unit scale
+    teacher.fit(obs, act, next_obs)
+    assert torch.equal(teacher.input_mean, torch.zeros(3))
+    assert torch.equal(teacher.target_std, torch.ones(2))
+    with torch.no_grad():
+        m_t, lv_t = _heads_by_hand(teacher, obs, act)
+        m_s, lv_s = _heads_by_hand(student, obs, act)
+        var_t, var_s = lv_t.exp(), lv_s.exp()
+        nll = 0.5 * ((next_obs - m_t) ** 2 / var_t + lv_t + math.log(2 * math.pi)).sum(-1)
+        kl = 0.5 * (var_t / var_s + (m_s - m_t) ** 2 / var_s - 1 + lv_s - lv_t).sum(-1)
+        torch.testing.assert_close(teacher.nll(obs, act, next_obs), nll, rtol=1e-5, atol=1e-5)
+        from surprise_lib.surprise import student_surprise
+
+        torch.testing.assert_close(
+            student_surprise(teacher, student, obs, act), kl, rtol=1e-5, atol=1e-5
+        )
+        # No standard deviation below exp(-1), none above e.
+        std = teacher(obs, act).stddev
+    assert (std >= math.exp(-1.0) * (1 - 1e-6)).all() and (std <= math.e * (1 + 1e-6)).all()
+
+
+def test_fresh_optimizer_restarts_adam_every_fit():
+    """With fresh_optimizer the Adam moments after a fit depend only on that fit."""
+    kept = make_model(base=AUTHORS_MODEL, seed=0)
+    fresh = make_model(base=AUTHORS_MODEL, seed=0, fresh_optimizer=True)
+    for model in (kept, fresh):
+        model.fit(*random_batch(100, seed=0))
+        model.fit(*random_batch(100, seed=1))
+    steps = [s["step"].item() for s in fresh.optimizer.state.values()]
+    assert set(steps) == {10.0}
+    assert {s["step"].item() for s in kept.optimizer.state.values()} == {20.0}

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode
 
 import surprise_lib  # noqa: F401  (registers the environments)
 from surprise_lib.envs import (
@@ -330,17 +331,30 @@ def policy_actions(env_id, obs, rng, step):
         (CARTPOLE, {"x_limit": 3.6, "pole_mass": 0.12}),
     ],
 )
-def test_batched_env_equals_sync_vector_env(env_id, kwargs):
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_batched_env_equals_sync_vector_env(env_id, kwargs, mode):
     """Same start states, observations, rewards, terminations and truncations
-    as gymnasium's SyncVectorEnv of single environments, step for step, across
-    autoresets (goal, track limit and time limit)."""
+    (and, with SAME_STEP, final observations) as gymnasium's SyncVectorEnv of
+    single environments, step for step, across autoresets (goal, track limit
+    and time limit), in both autoreset modes."""
     n, steps = 5, 700
     ours = gym.make_vec(
-        env_id, num_envs=n, vectorization_mode="vector_entry_point", max_episode_steps=120, **kwargs
+        env_id,
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=120,
+        autoreset_mode=mode,
+        **kwargs,
     )
     ref = gym.make_vec(
-        env_id, num_envs=n, vectorization_mode="sync", max_episode_steps=120, **kwargs
+        env_id,
+        num_envs=n,
+        vectorization_mode="sync",
+        max_episode_steps=120,
+        vector_kwargs={"autoreset_mode": mode},
+        **kwargs,
     )
+    assert ours.metadata["autoreset_mode"] == mode
     obs, _ = ours.reset(seed=42)
     ref_obs, _ = ref.reset(seed=42)
     np.testing.assert_array_equal(obs, ref_obs)
@@ -348,9 +362,15 @@ def test_batched_env_equals_sync_vector_env(env_id, kwargs):
     events = {"term": 0, "trunc": 0, "reward": 0}
     for step in range(steps):
         act = policy_actions(env_id, obs, rng, step)
-        obs, rew, term, trunc, _ = ours.step(act)
-        ref_obs, ref_rew, ref_term, ref_trunc, _ = ref.step(act)
+        obs, rew, term, trunc, info = ours.step(act)
+        ref_obs, ref_rew, ref_term, ref_trunc, ref_info = ref.step(act)
         np.testing.assert_array_equal(obs, ref_obs, err_msg=f"step {step}")
+        if mode == AutoresetMode.SAME_STEP and (term | trunc).any():
+            done = term | trunc
+            np.testing.assert_array_equal(info["_final_obs"], ref_info["_final_obs"])
+            np.testing.assert_array_equal(
+                info["final_obs"][done], np.stack(ref_info["final_obs"][done])
+            )
         np.testing.assert_array_equal(rew, ref_rew)
         np.testing.assert_array_equal(term, ref_term)
         np.testing.assert_array_equal(trunc, ref_trunc)
@@ -379,3 +399,7 @@ def test_batched_env_rejects_bad_actions_and_step_before_reset():
         cp.step(np.array([0, 2]))
     with pytest.raises(ValueError, match="num_envs"):
         gym.make_vec(CARTPOLE, num_envs=0, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        gym.make_vec(
+            CARTPOLE, num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="later"
+        )

@@ -7,12 +7,14 @@ import numpy as np
 import pytest
 import torch
 from torch.distributions import kl_divergence
+from torch.nn.utils import parameters_to_vector
 
 import surprise_lib  # noqa: F401
-from surprise_lib.bc import behaviour_clone, imitation_loss
-from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, flat_params, make_policy
-from surprise_lib.rollout import Sampler, make_vec_env
-from surprise_lib.trpo import conjugate_gradient, gae, trpo_step
+from surprise_lib.bc import CloneSettings, behaviour_clone, imitation_loss
+from surprise_lib.learning import gae
+from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, make_policy
+from surprise_lib.rollout import Sampler, action_sampler, make_vec_env, numpy_mlp
+from surprise_lib.trpo import TRPOSettings, conjugate_gradient, fisher_vector_product, trpo_step
 
 torch.set_num_threads(1)
 
@@ -93,17 +95,20 @@ def test_fisher_vector_product_is_the_kl_hessian(discrete):
     policy = CategoricalPolicy(3, 3, (4,)) if discrete else GaussianPolicy(3, 2, (4,))
     obs = torch.randn(16, 3)
     mean_kl = fisher_setup(policy, obs)
-    theta = flat_params(policy).requires_grad_(True)
-    hessian = torch.autograd.functional.hessian(mean_kl, theta.detach())
-    # The product the TRPO update uses (double backward through grad KL).
+    theta = parameters_to_vector(policy.parameters()).detach()
+    hessian = torch.autograd.functional.hessian(mean_kl, theta)
+    # The library's product, as trpo_step calls it (double backward through grad KL).
     params = list(policy.parameters())
     with torch.no_grad():
         old = policy(obs)
     kl = kl_divergence(old, policy(obs)).mean()
     grad_kl = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
     v = torch.randn_like(theta)
-    hv = torch.cat([h.reshape(-1) for h in torch.autograd.grad(grad_kl @ v, params)])
+    hv = fisher_vector_product(grad_kl, params, v)
     torch.testing.assert_close(hv, hessian @ v, rtol=1e-4, atol=1e-5)
+    # Damping adds damping * v, exactly.
+    damped = fisher_vector_product(grad_kl, params, v, damping=0.1)
+    torch.testing.assert_close(damped, hv + 0.1 * v)
 
 
 @pytest.mark.parametrize("discrete", [False, True])
@@ -117,7 +122,7 @@ def test_line_search_never_violates_the_kl_bound(discrete, max_kl):
             old = policy(obs)
             act = old.sample()
         adv = torch.randn(256) * 10 ** (seed - 1)  # advantage scales 0.1 .. 100
-        stats = trpo_step(policy, obs, act, adv, max_kl=max_kl)
+        stats = trpo_step(policy, obs, act, adv, TRPOSettings(max_kl=max_kl))
         with torch.no_grad():
             kl = kl_divergence(old, policy(obs)).mean().item()
         assert kl <= max_kl * (1 + 1e-6)
@@ -131,11 +136,11 @@ def test_rejected_step_restores_the_policy():
     policy = GaussianPolicy(3, 1, (8,))
     obs = torch.randn(64, 3)
     act = policy(obs).sample()
-    before = flat_params(policy)
+    before = parameters_to_vector(policy.parameters()).detach().clone()
     # Zero advantages: no step can improve the surrogate.
     stats = trpo_step(policy, obs, act, torch.zeros(64))
     assert not stats.accepted
-    torch.testing.assert_close(flat_params(policy), before, rtol=0, atol=0)
+    torch.testing.assert_close(parameters_to_vector(policy.parameters()), before, rtol=0, atol=0)
 
 
 @pytest.mark.parametrize("discrete", [False, True])
@@ -152,7 +157,7 @@ def test_behaviour_cloning_drives_the_imitation_loss_down(discrete):
     with torch.no_grad():
         start = imitation_loss(student, obs, act).item()
     for _ in range(30):
-        behaviour_clone(student, optimizer, obs, act, minibatches=16)
+        behaviour_clone(student, optimizer, obs, act, CloneSettings(minibatches_per_epoch=16))
     with torch.no_grad():
         end = imitation_loss(student, obs, act).item()
     assert end < start - 0.5
@@ -167,7 +172,7 @@ def test_sampler_batches_are_real_transitions():
     """Every slot holds a transition of the environment: next_obs is what the
     env returned, obs of the next step is next_obs unless the episode ended."""
     envs = make_vec_env("surprise_lib/CartPoleSwingUp-v0", 3, x_limit=0.5)
-    sampler = Sampler(envs, seed=0)
+    sampler = Sampler(envs, action_seed=0, reset_seed=0)
     policy = make_policy(envs.single_observation_space, envs.single_action_space, (8,))
     batch = sampler.collect(policy, 200)
     assert batch.obs.shape == (200, 3, 5) and batch.act.shape == (200, 3)
@@ -193,8 +198,6 @@ def test_make_vec_env_uses_our_batched_env_only_for_our_ids():
 def test_numpy_sampler_matches_the_torch_policy():
     """The rollout's numpy fast path: the same forward pass (to float32
     rounding) and actions with the policy's distribution."""
-    from surprise_lib.policies import numpy_mlp
-
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(20000, 3)).astype(np.float32)
@@ -206,11 +209,50 @@ def test_numpy_sampler_matches_the_torch_policy():
         )
         mean = gauss.mean_net(torch.from_numpy(obs)).numpy()
         probs = cat(torch.from_numpy(obs)).probs.numpy()
-    draws = gauss.numpy_sampler(rng)(obs)
+    draws = action_sampler(gauss, rng)(obs)
     residual = (draws - mean) / np.exp(-0.5)
     assert abs(residual.mean()) < 0.02 and abs(residual.std() - 1) < 0.02
-    actions = cat.numpy_sampler(rng)(obs)
+    actions = action_sampler(cat, rng)(obs)
     assert actions.dtype == np.int64 and set(np.unique(actions)) <= {0, 1, 2}
     # Frequencies of each action match the mean probabilities.
     for k in range(3):
         assert abs((actions == k).mean() - probs[:, k].mean()) < 0.01
+
+
+def test_sampler_next_obs_is_the_final_observation_not_the_reset():
+    """With SAME_STEP autoreset the env returns the new start state; the batch
+    must hold the true last observation of the finished episode instead."""
+    envs = make_vec_env("surprise_lib/CartPoleSwingUp-v0", 2, x_limit=0.3)
+    sampler = Sampler(envs, action_seed=1, reset_seed=1)
+    policy = make_policy(envs.single_observation_space, envs.single_action_space, (8,))
+    batch = sampler.collect(policy, 300)
+    ended = batch.next_obs[batch.terminated]
+    assert len(ended) > 0
+    # Terminated by the track limit: the final cart position is beyond it.
+    assert (ended[:, 0].abs() > 0.3).all()
+
+
+def test_sampler_refuses_next_step_autoreset():
+    envs = gym.make_vec(
+        "surprise_lib/SparseMountainCar-v0", num_envs=2, vectorization_mode="vector_entry_point"
+    )
+    with pytest.raises(ValueError, match="SAME_STEP"):
+        Sampler(envs)
+
+
+def test_sampler_state_round_trip_continues_exactly():
+    """Saving and loading a sampler mid-run gives the same next batch."""
+    for env_id in ("surprise_lib/SparseMountainCar-v0", "surprise_lib/SparseHalfCheetah-v0"):
+        envs_a, envs_b = make_vec_env(env_id, 2), make_vec_env(env_id, 2)
+        torch.manual_seed(0)
+        policy = make_policy(envs_a.single_observation_space, envs_a.single_action_space, (8,))
+        a = Sampler(envs_a, action_seed=3, reset_seed=4)
+        a.collect(policy, 60)
+        b = Sampler(envs_b, action_seed=99, reset_seed=99)
+        b.load_state_dict(a.state_dict())
+        batch_a, batch_b = a.collect(policy, 600), b.collect(policy, 600)
+        for name in ("obs", "act", "next_obs", "reward", "done"):
+            torch.testing.assert_close(
+                getattr(batch_a, name), getattr(batch_b, name), rtol=0, atol=0
+            )
+        assert batch_a.episode_returns == batch_b.episode_returns

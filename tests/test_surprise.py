@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
 from surprise_lib import surprise
-from surprise_lib.dynamics import GaussianDynamics
+from surprise_lib.dynamics import BOOK_MODEL, GaussianDynamics
 
 torch.set_num_threads(1)
 
@@ -36,7 +37,8 @@ def batch(n, obs_dim=2, act_dim=1, seed=0, scale=0.1):
 
 
 def model(seed, scale=0.1, obs_dim=2, act_dim=1, steps=30, **kwargs):
-    m = GaussianDynamics(obs_dim, act_dim, SMALL, seed=seed, lr=1e-3, **kwargs)
+    settings = replace(BOOK_MODEL, lr=1e-3)
+    m = GaussianDynamics(obs_dim, act_dim, SMALL, settings=settings, seed=seed, **kwargs)
     m.fit(*batch(400, obs_dim, act_dim, seed=seed, scale=scale), n_steps=steps)
     return m
 
@@ -207,15 +209,20 @@ def test_shaped_reward_combines_the_terms(teacher, student):
         + eta_t * surprise.teacher_surprise(teacher, obs, act, next_obs)
         - eta_s * surprise.student_surprise(teacher, student, obs, act)
     )
-    assert r.shape == (128,)
-    torch.testing.assert_close(r, expected, rtol=1e-5, atol=1e-5)
+    assert r.reward.shape == (128,)
+    torch.testing.assert_close(r.reward, expected, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(r.intrinsic, expected - r_e, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(
+        r.student_surprise, surprise.student_surprise(teacher, student, obs, act)
+    )
     # the surprise-maximisation baseline: no Student, eta_S = 0
     r_base = surprise.shaped_reward(
         teacher, None, obs, act, next_obs, r_e.numpy(), eta_teacher=eta_t, eta_student=0.0
     )
     torch.testing.assert_close(
-        r_base, r_e + eta_t * surprise.teacher_surprise(teacher, obs, act, next_obs)
+        r_base.reward, r_e + eta_t * surprise.teacher_surprise(teacher, obs, act, next_obs)
     )
+    assert r_base.student_surprise is None
 
 
 def test_shaped_reward_bad_input(teacher, student):

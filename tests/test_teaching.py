@@ -3,20 +3,22 @@ configuration errors, and our TRPO against sb3-contrib's on CartPole-v1."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 
-from surprise_lib.teaching import EXPERIMENTS, METHODS, TeachingConfig, run
+from surprise_lib.agent import LearnerSettings
+from surprise_lib.dynamics import DynamicsSettings
+from surprise_lib.envs import EXPERIMENTS
+from surprise_lib.teaching import METHODS, TeachingConfig, TeachingLoop, run
+from surprise_lib.trpo import TRPOSettings
 
 torch.set_num_threads(1)
 TINY = dict(epochs=2, batch_size=100, num_envs=2)
 COLUMNS = [
-    "epoch", "env_steps", "wall_time_s", "teacher_return", "student_return", "teacher_surprise",
-    "student_surprise", "eta_teacher", "eta_student", "success_rate",
+    "epoch", "teacher_env_steps", "wall_time_s", "teacher_return", "student_return",
+    "teacher_surprise", "student_surprise", "eta_teacher", "eta_student", "teacher_success_rate",
 ]  # fmt: skip
 
 
@@ -28,12 +30,16 @@ def test_defaults_are_the_papers_settings():
         0.01,
         0.05,
     )
-    assert cfg.dynamics_hidden == (64, 64, 64) and cfg.student_hidden == (64, 64)
+    assert cfg.dynamics.hidden_sizes == (64, 64, 64) and cfg.student.policy_hidden == (64, 64)
     assert cfg.num_envs == 2  # whole 500-step episodes
     cp = TeachingConfig(experiment="cartpole-polemass")
-    assert (cp.eta0_teacher, cp.eta0_student, cp.student_hidden) == (0.005, 0.005, (128, 128))
+    assert (cp.eta0_teacher, cp.eta0_student, cp.student.policy_hidden) == (
+        0.005,
+        0.005,
+        (128, 128),
+    )
     hc = TeachingConfig(experiment="halfcheetah-headangle")
-    assert (hc.epochs, hc.batch_size, hc.num_envs, hc.dynamics_hidden) == (
+    assert (hc.epochs, hc.batch_size, hc.num_envs, hc.dynamics.hidden_sizes) == (
         1000,
         5000,
         10,
@@ -59,7 +65,7 @@ def test_every_method_and_experiment_runs(experiment, method):
     )
     assert isinstance(history, pd.DataFrame) and len(history) == 2
     assert set(COLUMNS) <= set(history.columns)
-    assert history.env_steps.tolist() == [100, 200]
+    assert history.teacher_env_steps.tolist() == [100, 200]
     assert history.wall_time_s.is_monotonic_increasing
     if method in ("ours", "surprise"):
         assert history.teacher_surprise.notna().all() and history.eta_teacher.notna().all()
@@ -96,14 +102,20 @@ def test_same_seed_same_history():
         ({"eta0_student": float("nan")}, "eta0_student"),
         ({"epochs": 0}, "epochs"),
         ({"batch_size": 1001}, "batch_size"),
-        ({"max_kl": 0.0}, "max_kl"),
-        ({"cg_damping": -1.0}, "cg_damping"),
-        ({"gamma": 1.5}, "gamma"),
-        ({"teacher_hidden": ()}, "teacher_hidden"),
+        ({"teacher": {"trpo": {"max_kl": 0.0}}}, "max_kl"),
+        ({"teacher": {"trpo": {"cg_damping": -1.0}}}, "cg_damping"),
+        ({"teacher": {"gamma": 1.5}}, "gamma"),
+        ({"teacher": {"policy_hidden": ()}}, "policy_hidden"),
+        ({"teacher": {"policy_hidden": "64"}}, "policy_hidden"),
+        ({"teacher": {"value": {"epochs": 2.5}}}, "epochs"),
+        ({"eta_uses_abs": -1}, "eta_uses_abs"),
         ({"kl_samples": 0}, "kl_samples"),
-        ({"dynamics_log_var_bounds": (0.5, -10.0)}, "dynamics_log_var_bounds"),
-        ({"dynamics_log_var_bounds": (-10.0,)}, "dynamics_log_var_bounds"),
-        ({"dynamics_log_var_bounds": 0.5}, "dynamics_log_var_bounds"),
+        ({"dynamics": {"log_var_bounds": (0.5, -10.0)}}, "log_var_bounds"),
+        ({"dynamics": {"log_var_bounds": (-10.0,)}}, "log_var_bounds"),
+        ({"dynamics": {"log_var_bounds": 0.5}}, "log_var_bounds"),
+        ({"dynamics": {"lernrate": 0.5}}, "lernrate"),
+        ({"student_env_kwargs": {"power": -1.0}}, "power"),
+        ({"student_env_kwargs": {"x_limit": 2.0}}, "x_limit"),
         ({"method": "surprise", "eta0_student": 0.05}, "eta0_student"),
         ({"method": "trpo", "eta0_teacher": 0.01}, "intrinsic"),
         ({"seed": -1}, "seed"),
@@ -111,7 +123,87 @@ def test_same_seed_same_history():
 )
 def test_invalid_config_names_field_and_value(kwargs, name):
     with pytest.raises(ValueError, match=name):
-        TeachingConfig(**kwargs)
+        TeachingConfig.from_dict(kwargs)
+
+
+def test_config_round_trips_through_json():
+    cfg = TeachingConfig(
+        experiment="cartpole-xlimit",
+        method="ours",
+        seed=7,
+        eta0_student=0.02,
+        kl_samples=3,
+        student_env_kwargs={"x_limit": 1.8},
+        teacher=LearnerSettings(trpo=TRPOSettings(max_kl=0.02)),
+        dynamics=DynamicsSettings(predict_delta=True, log_var_bounds=(-4.0, 1.0)),
+    )
+    again = TeachingConfig.from_json(cfg.to_json())
+    assert again == cfg
+    assert again.dynamics.log_var_bounds == (-4.0, 1.0)  # a tuple again, not a list
+    assert TeachingConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_unknown_or_ill_typed_json_field_is_named():
+    data = TeachingConfig().to_dict()
+    data["teacher"]["trpo"]["max_kll"] = 0.01
+    with pytest.raises(ValueError, match="max_kll"):
+        TeachingConfig.from_dict(data)
+    data = TeachingConfig().to_dict()
+    data["epochs"] = "200"
+    with pytest.raises(ValueError, match="epochs"):
+        TeachingConfig.from_dict(data)
+
+
+def test_every_field_has_a_doc_line():
+    import dataclasses
+
+    from surprise_lib.settings import Settings, field_docs
+
+    def walk(cls):
+        docs = field_docs(cls)
+        for f in dataclasses.fields(cls):
+            assert docs.get(f.name), f"{cls.__name__}.{f.name} has no doc line"
+            sub = f.type if isinstance(f.type, type) else None
+            hint = __import__("typing").get_type_hints(cls)[f.name]
+            if isinstance(hint, type) and issubclass(hint, Settings):
+                walk(hint)
+        return sub
+
+    walk(TeachingConfig)
+
+
+def test_custom_pair_from_environment_kwargs():
+    cfg = TeachingConfig(
+        experiment="cartpole", student_env_kwargs={"x_limit": 1.5}, epochs=1, batch_size=100
+    )
+    loop = TeachingLoop(cfg)
+    assert loop.student_sampler.envs.x_limit == 1.5
+    assert loop.teacher_sampler.envs.x_limit == 3.6
+
+
+def test_checkpoint_round_trip_is_bit_identical():
+    """Four epochs straight equal two, a state_dict round trip through
+    torch.save / torch.load(weights_only=True) into a fresh loop, and two more."""
+    import io
+
+    cfg = TeachingConfig(experiment="mountaincar-power", epochs=4, batch_size=200, kl_samples=1)
+    straight = TeachingLoop(cfg)
+    for _ in range(4):
+        straight.epoch()
+    first = TeachingLoop(cfg)
+    for _ in range(2):
+        first.epoch()
+    buffer = io.BytesIO()
+    torch.save(first.state_dict(), buffer)
+    buffer.seek(0)
+    resumed = TeachingLoop(cfg)
+    resumed.load_state_dict(torch.load(buffer, weights_only=True))
+    for _ in range(2):
+        resumed.epoch()
+    pd.testing.assert_frame_equal(
+        straight.history().drop(columns="wall_time_s"),
+        resumed.history().drop(columns="wall_time_s"),
+    )
 
 
 def test_run_rejects_a_non_config():
@@ -142,15 +234,16 @@ def test_our_trpo_matches_sb3_contrib_on_cartpole():
     stochastic policies evaluated on the same 5 episodes.
     Tolerance: both clearly learn (mean > 150, random play scores ~22), and our
     mean is at least 60% of sb3-contrib's."""
-    from sb3_contrib import TRPO
     from stable_baselines3.common.env_util import make_vec_env
 
     from surprise_lib.agent import train
+    from surprise_lib.reference import sb3_trpo
 
+    settings = LearnerSettings(trpo=TRPOSettings(cg_damping=0.1))
     ours, theirs = [], []
     for seed in range(3):
         learner, _ = train(
-            "CartPole-v1", epochs=20, batch_size=1000, num_envs=2, seed=seed, damping=0.1
+            "CartPole-v1", epochs=20, batch_size=1000, num_envs=2, seed=seed, settings=settings
         )
 
         def act(obs, policy=learner.policy):
@@ -158,23 +251,9 @@ def test_our_trpo_matches_sb3_contrib_on_cartpole():
                 return int(policy(torch.as_tensor(obs)[None]).sample()[0])
 
         ours.append(evaluate(act, "CartPole-v1", 5, 1000))
-        model = TRPO(
-            "MlpPolicy",
-            make_vec_env("CartPole-v1", n_envs=2, seed=seed),
-            learning_rate=2.5e-4,
-            n_steps=500,
-            batch_size=64,
-            gae_lambda=0.98,
-            cg_max_steps=10,
-            line_search_max_iter=15,
-            target_kl=0.01,
-            policy_kwargs=dict(net_arch=[128, 128], activation_fn=torch.nn.Tanh),
-            device="cpu",
-            seed=seed,
-        )
+        model = sb3_trpo(make_vec_env("CartPole-v1", n_envs=2, seed=seed), 500, settings, seed)
         model.learn(20_000)
         theirs.append(evaluate(lambda o, m=model: int(m.predict(o)[0]), "CartPole-v1", 5, 1000))
     mean_ours, mean_theirs = float(np.mean(ours)), float(np.mean(theirs))
     assert mean_ours > 150 and mean_theirs > 150, (ours, theirs)
     assert mean_ours >= 0.6 * mean_theirs, (ours, theirs)
-    assert math.isfinite(mean_ours)

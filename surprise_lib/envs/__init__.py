@@ -23,6 +23,8 @@ from __future__ import annotations
 from types import MappingProxyType
 from typing import Any, NamedTuple
 
+import numpy as np
+import torch
 from gymnasium.envs.registration import register, registry
 
 from surprise_lib.envs.cartpole_swingup import CartPoleSwingUpEnv, CartPoleSwingUpVectorEnv
@@ -116,7 +118,7 @@ def vector_state(envs: Any) -> dict[str, Any]:
     ``SyncVectorEnv`` of MuJoCo copies saves each copy's positions,
     velocities, simulation time, episode clock and start-state generator."""
     if hasattr(envs, "get_state"):
-        return {"kind": "batched", "state": envs.get_state()}
+        return _to_torch({"kind": "batched", "state": envs.get_state()})
     copies = []
     for env in envs.envs:
         data = env.unwrapped.data
@@ -131,11 +133,12 @@ def vector_state(envs: Any) -> dict[str, Any]:
                 "rng": env.unwrapped.np_random.bit_generator.state,
             }
         )
-    return {"kind": "sync", "copies": copies, "autoreset": envs._autoreset_envs.copy()}
+    return _to_torch({"kind": "sync", "copies": copies, "autoreset": envs._autoreset_envs.copy()})
 
 
 def load_vector_state(envs: Any, state: dict[str, Any]) -> None:
     """Restore what :func:`vector_state` saved into an env built the same way."""
+    state = _to_numpy(state)
     if state["kind"] == "batched":
         envs.set_state(state["state"])
         return
@@ -157,3 +160,27 @@ def _time_limit(env: Any) -> Any:
     while not hasattr(env, "_elapsed_steps"):
         env = env.env
     return env
+
+
+# Checkpoints are read with torch.load(weights_only=True), which accepts
+# tensors but not numpy arrays: the environments' arrays travel as tensors.
+def _to_torch(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(obj.copy())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: _to_torch(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_to_torch(v) for v in obj]
+    return obj
+
+
+def _to_numpy(obj: Any) -> Any:
+    if isinstance(obj, torch.Tensor):
+        return obj.numpy().copy()
+    if isinstance(obj, dict):
+        return {k: _to_numpy(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_to_numpy(v) for v in obj]
+    return obj
