@@ -45,8 +45,8 @@ def timed(table: dict, name: str, fn):
 def ours(task: str, epochs: int) -> dict[str, float]:
     cfg = TeachingConfig(experiment=task, method="trpo")
     envs = make_vec_env(TASKS[task], cfg.num_envs)
-    learner = PolicyLearner(envs.single_observation_space, envs.single_action_space)
-    sampler = Sampler(envs, seed=0)
+    learner = PolicyLearner(envs.single_observation_space, envs.single_action_space, cfg.teacher)
+    sampler = Sampler(envs, action_seed=0, reset_seed=0)
     table: dict[str, float] = defaultdict(float)
     originals = {
         name: getattr(agent_module, name) for name in ("gae", "trpo_step", "fit_value_function")

@@ -71,7 +71,7 @@ def ours(task: str, method: str, epochs: int) -> tuple[float, float]:
         )
     finally:
         rollout.Sampler.collect = original_step
-    steps = history.env_steps.iloc[-1] - history.env_steps.iloc[0]
+    steps = history.teacher_env_steps.iloc[-1] - history.teacher_env_steps.iloc[0]
     seconds = history.wall_time_s.iloc[-1] - history.wall_time_s.iloc[0]
     total = history.wall_time_s.iloc[-1]
     return steps / seconds, env_time[0] / total
@@ -80,34 +80,15 @@ def ours(task: str, method: str, epochs: int) -> tuple[float, float]:
 def sb3_trpo(task: str):
     """sb3-contrib's TRPO at its fastest for the paper's work: 8 environments
     in a DummyVecEnv, n_steps * 8 = the batch, our networks and settings."""
-    from sb3_contrib import TRPO
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from surprise_lib.reference import sb3_trpo as configured
 
     cfg = TeachingConfig(experiment=task, method="trpo")
     n_envs = 8
     envs = make_vec_env(TASKS[task], n_envs=n_envs, seed=0, vec_env_cls=DummyVecEnv)
-    return TRPO(
-        "MlpPolicy",
-        envs,
-        learning_rate=cfg.value_lr,
-        n_steps=cfg.batch_size // n_envs,
-        batch_size=cfg.value_minibatch,
-        gamma=cfg.gamma,
-        gae_lambda=cfg.gae_lambda,
-        cg_max_steps=cfg.cg_iterations,
-        cg_damping=cfg.cg_damping,
-        line_search_shrinking_factor=cfg.backtrack_ratio,
-        line_search_max_iter=cfg.max_backtracks,
-        n_critic_updates=cfg.value_epochs,
-        target_kl=cfg.max_kl,
-        policy_kwargs=dict(
-            net_arch=dict(pi=list(cfg.teacher_hidden), vf=list(cfg.value_hidden)),
-            activation_fn=torch.nn.Tanh,
-        ),
-        device="cpu",
-        seed=0,
-    )
+    return configured(envs, cfg.batch_size // n_envs, cfg.teacher, seed=0)
 
 
 def sb3(task: str, epochs: int) -> float:
@@ -133,7 +114,7 @@ def raw(task: str, steps: int) -> tuple[float, float]:
         return single, float("nan")
     n = TeachingConfig(experiment=task).num_envs
     envs = rollout.make_vec_env(TASKS[task], n)
-    envs.reset(seed=0)
+    envs.reset(seed=0)  # SAME_STEP autoreset, as in training
     envs.action_space.seed(0)
     actions = [envs.action_space.sample() for _ in range(100)]
     start = time.perf_counter()

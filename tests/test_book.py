@@ -110,10 +110,16 @@ def test_pages_load_mathjax_locally(book_html: Path) -> None:
 
 def test_widget_pages_load_the_local_widget_manager(book_html: Path) -> None:
     """Pages that embed widget state must load RequireJS and embed-amd.js locally."""
-    for path in book_html.rglob("*.html"):
+    pages = [
+        path
+        for path in book_html.rglob("*.html")
+        if "application/vnd.jupyter.widget-state+json" in path.read_text(encoding="utf8")
+    ]
+    if not pages:
+        # Until chapter 11's eta sliders exist; then this becomes a failure.
+        pytest.xfail("no page of the book embeds widgets yet (chapter 11's sliders will)")
+    for path in pages:
         text = path.read_text(encoding="utf8")
-        if "application/vnd.jupyter.widget-state+json" not in text:
-            continue
         depth = "../" * (len(path.relative_to(book_html).parts) - 1)
         doc = BeautifulSoup(text, "html.parser")
         sources = [s.get("src", "").split("?")[0] for s in doc.find_all("script")]

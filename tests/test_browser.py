@@ -186,7 +186,8 @@ def test_embedded_widgets_render(open_page, book_html: Path) -> None:
         if "application/vnd.jupyter.widget-state+json" in path.read_text(encoding="utf8")
     )
     if not pages:
-        pytest.skip("no page of the book embeds widgets yet")
+        # Until chapter 11's eta sliders exist; then this becomes a failure.
+        pytest.xfail("no page of the book embeds widgets yet (chapter 11's sliders will)")
     opener, traffic = open_page
     for relative in pages:
         page = opener(relative)
