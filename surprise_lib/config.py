@@ -44,6 +44,8 @@ PAPER_SETTINGS = {
 }
 
 EnvKwargs = dict[str, float | None]
+# The choices of the command line's --experiment, from the one table.
+Experiment = Literal[tuple(EXPERIMENTS)]
 
 
 def _experiment(name: str, value: str) -> str:
@@ -66,7 +68,7 @@ class TeachingConfig(Settings):
     """Every setting of one run. Fields left at ``None`` take the paper's value
     for the chosen experiment when the config is created (marked "derived")."""
 
-    experiment: str = setting("mountaincar-power", _experiment)
+    experiment: Experiment = setting("mountaincar-power", _experiment)
     """mountaincar, cartpole, halfcheetah (identical agents) or a HETEROGENEITY name"""
     method: Method = "ours"
     """ours (balanced Teacher), surprise (eta0_student = 0), trpo or ppo (no intrinsic reward)"""

@@ -1,0 +1,421 @@
+"""Running many runs: resumable, checkpointed, on a process pool or a Ray cluster.
+
+:func:`execute` runs one :class:`~surprise_lib.sweeps.RunSpec` into its
+folder (layout in :mod:`surprise_lib.results`): a finished run with the same
+configuration is skipped; an unfinished one resumes from ``checkpoint.pt``
+(written every ``checkpoint_every`` epochs and on SIGTERM/SIGINT), and the
+resumed run is bit-identical to one that never stopped. A checkpoint or a
+folder made by another configuration or another version of the code is
+refused with a message, or discarded with ``restart=True``.
+
+:func:`run_all` runs a list of specs, longest first, on ``workers``
+processes (``backend="local"``: a spawn process pool, one torch and one BLAS
+thread per worker) or as Ray tasks (``backend="ray"``), with a tqdm bar and
+a log file; a failed run is recorded with its traceback and does not stop
+the others.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from surprise_lib import results
+from surprise_lib.results import ResultsError, write_atomic
+from surprise_lib.sweeps import RunSpec, estimate_seconds
+
+__all__ = ["Outcome", "RunOptions", "execute", "run_all"]
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+CHECKPOINT = "checkpoint.pt"
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How runs are executed (not part of any run's configuration)."""
+
+    checkpoint_every: int = 10
+    restart: bool = False
+    progress: bool = False
+    gather: bool = False  # return the files to the caller instead of only writing them
+
+
+@dataclass
+class Outcome:
+    """What became of one run."""
+
+    path: str
+    status: str  # done, skipped, failed, interrupted
+    message: str = ""
+    wall_time_s: float = 0.0
+    files: dict[str, bytes] = field(default_factory=dict)
+
+
+class _Stop(Exception):
+    """Raised between epochs once SIGTERM or SIGINT arrived."""
+
+
+@contextlib.contextmanager
+def _stop_on_signals(flag: list[bool]) -> Iterator[None]:
+    """Turn SIGTERM/SIGINT into a flag checked between epochs (main thread only)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        flag[0] = True
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _manifest(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
+    c = spec.config
+    return {
+        "format": results.MANIFEST_FORMAT,
+        "status": status,
+        "experiment": c.experiment,
+        "method": c.method,
+        "seed": c.seed,
+        "variant": spec.variant,
+        "changes": spec.changes,
+        "epochs": c.epochs,
+        "snapshot_epochs": list(spec.snapshots),
+        "config_sha256": results.sha256(c.to_json(indent=1)),
+        **results.environment_info(),
+        "updated": results.now(),
+        "pid": os.getpid(),
+        **extra,
+    }
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    import json
+
+    write_atomic(path, json.dumps(data, indent=1, default=str))
+
+
+def _check_folder(spec: RunSpec, run_dir: Path, restart: bool) -> dict[str, Any] | None:
+    """The existing manifest if the folder holds this very run, None if it is new.
+    A folder of another configuration is refused unless ``restart``."""
+    if not (run_dir / "manifest.json").exists():
+        return None
+    try:
+        manifest = results.read_manifest(run_dir)
+        stored = results.read_config(run_dir)
+    except ResultsError as err:
+        if restart:
+            return None
+        raise ResultsError(f"{err}; pass restart to start this run afresh") from None
+    if stored != spec.config:
+        if restart:
+            return None
+        raise ResultsError(
+            f"{run_dir}: holds a run of another configuration; pass restart to replace it"
+        )
+    return manifest
+
+
+def _load_checkpoint(run_dir: Path, spec: RunSpec, restart: bool) -> dict[str, Any] | None:
+    import torch
+
+    path = run_dir / CHECKPOINT
+    if not path.exists():
+        return None
+    try:
+        state = torch.load(path, weights_only=True)
+        problem = None
+        if state.get("config_json") != spec.config.to_json():
+            problem = "was written by another configuration"
+        elif state.get("code_fingerprint") != results.code_fingerprint():
+            problem = (
+                f"was written by other code (fingerprint {state.get('code_fingerprint')}, "
+                f"this code {results.code_fingerprint()})"
+            )
+    except Exception as err:  # a torn or foreign file: torch raises many kinds
+        problem = f"cannot be read ({type(err).__name__}: {err})"
+    if problem is None:
+        return state
+    if restart:
+        path.unlink()
+        return None
+    raise ResultsError(f"{path} {problem}; pass restart to discard it and start again")
+
+
+def _save_snapshot(run_dir: Path, loop, epoch: int) -> None:
+    import io
+
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(loop.teacher.policy.state_dict(), buffer)
+    write_atomic(run_dir / "policies" / f"teacher_epoch{epoch}.pt", buffer.getvalue())
+
+
+def _checkpoint(run_dir: Path, spec: RunSpec, loop) -> None:
+    import io
+
+    import torch
+
+    buffer = io.BytesIO()
+    state = {
+        "config_json": spec.config.to_json(),
+        "code_fingerprint": results.code_fingerprint(),
+        "loop": loop.state_dict(),
+    }
+    torch.save(state, buffer)
+    write_atomic(run_dir / CHECKPOINT, buffer.getvalue())
+
+
+def _write_progress(run_dir: Path, spec: RunSpec, loop, status: str, started: str) -> str:
+    """history.csv, then the manifest that vouches for it; returns the CSV text."""
+    text = results.history_csv(loop.history())
+    write_atomic(run_dir / "history.csv", text)
+    rows = loop.rows
+    wall = rows[-1]["wall_time_s"] if rows else 0.0
+    steps = rows[-1]["teacher_env_steps"] + rows[-1].get("student_env_steps", 0) if rows else 0
+    extra = {
+        "epochs_done": len(rows),
+        "started": started,
+        "wall_time_s": wall,
+        "steps_per_second": steps / wall if wall > 0 else None,
+        "history_sha256": results.sha256(text),
+    }
+    if status == "done":
+        extra["ended"] = results.now()
+    _write_json(run_dir / "manifest.json", _manifest(spec, status, **extra))
+    return text
+
+
+def _epoch_bar(spec: RunSpec, done: int, progress: bool):
+    from tqdm.auto import tqdm
+
+    c = spec.config
+    desc = f"{c.experiment}/{c.method}/{spec.variant}/seed{c.seed}"
+    return tqdm(total=c.epochs, initial=done, desc=desc, disable=not progress, leave=False)
+
+
+def _train(spec: RunSpec, run_dir: Path, options: RunOptions, stop: list[bool]) -> None:
+    import torch
+
+    from surprise_lib.teaching import TeachingLoop
+
+    torch.set_num_threads(1)
+    cfg = spec.config
+    loop = TeachingLoop(cfg)
+    state = _load_checkpoint(run_dir, spec, options.restart)
+    started = results.now()
+    if state is not None:
+        loop.load_state_dict(state["loop"])
+        previous = results.read_manifest(run_dir) if (run_dir / "manifest.json").exists() else {}
+        started = previous.get("started", started)
+    else:
+        _write_progress(run_dir, spec, loop, "running", started)
+    snapshots = set(spec.snapshots)
+    last_saved = len(loop.rows)
+    bar = _epoch_bar(spec, len(loop.rows), options.progress)
+    while len(loop.rows) < cfg.epochs:
+        if len(loop.rows) in snapshots:
+            _save_snapshot(run_dir, loop, len(loop.rows))
+        row = loop.epoch()
+        bar.update()
+        bar.set_postfix(
+            T=f"{row['teacher_return']:.1f}", S=f"{row.get('student_return', float('nan')):.1f}"
+        )
+        done = len(loop.rows)
+        if stop[0] or done - last_saved >= options.checkpoint_every:
+            _checkpoint(run_dir, spec, loop)
+            last_saved = done
+            if stop[0]:
+                break
+            _write_progress(run_dir, spec, loop, "running", started)
+    if stop[0] and len(loop.rows) < cfg.epochs:
+        _write_progress(run_dir, spec, loop, "interrupted", started)
+        raise _Stop
+    if cfg.epochs in snapshots:
+        _save_snapshot(run_dir, loop, cfg.epochs)
+    bar.close()
+    _write_progress(run_dir, spec, loop, "done", started)
+    (run_dir / CHECKPOINT).unlink(missing_ok=True)
+
+
+def _gathered(run_dir: Path) -> dict[str, bytes]:
+    return {
+        p.relative_to(run_dir).as_posix(): p.read_bytes()
+        for p in run_dir.rglob("*")
+        if p.is_file() and p.name != CHECKPOINT and not p.name.endswith(".tmp")
+    }
+
+
+def execute(spec: RunSpec, out: str | os.PathLike, options: RunOptions | None = None) -> Outcome:
+    """Run (or skip, or resume) one run into ``out / spec.path``; never raises for a
+    failure of the run itself (the outcome and the manifest record it)."""
+    options = options or RunOptions()
+    run_dir = Path(out) / spec.path
+    start = time.perf_counter()
+    try:
+        manifest = _check_folder(spec, run_dir, options.restart)
+    except ResultsError as err:
+        return Outcome(str(spec.path), "failed", str(err))
+    if manifest is not None and manifest["status"] == "done" and not options.restart:
+        have = set(manifest.get("snapshot_epochs", []))
+        if set(spec.snapshots) <= have:
+            files = _gathered(run_dir) if options.gather else {}
+            return Outcome(str(spec.path), "skipped", "already done", 0.0, files)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_text = spec.config.to_json(indent=1)
+    if not (run_dir / "config.json").exists() or options.restart:
+        write_atomic(run_dir / "config.json", config_text)
+    stop = [False]
+    try:
+        with _stop_on_signals(stop):
+            _train(spec, run_dir, options, stop)
+        status, message = "done", ""
+    except _Stop:
+        status, message = "interrupted", "stopped by a signal; resumes from its checkpoint"
+    except Exception:
+        status, message = "failed", traceback.format_exc()
+        _write_json(
+            run_dir / "manifest.json", _manifest(spec, "failed", error=message, started=None)
+        )
+    files = _gathered(run_dir) if options.gather else {}
+    return Outcome(str(spec.path), status, message, time.perf_counter() - start, files)
+
+
+# ---------------------------------------------------------------------- many runs
+def _pinned_threads() -> contextlib.AbstractContextManager:
+    """One torch and one BLAS thread in every worker: set before they import numpy."""
+
+    @contextlib.contextmanager
+    def pinned():
+        saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+        for k in THREAD_VARIABLES:
+            os.environ[k] = "1"
+        try:
+            yield
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+
+    return pinned()
+
+
+def _local(specs, out, options, workers) -> Iterator[Outcome]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with _pinned_threads():
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    with pool:
+        futures = {pool.submit(execute, spec, out, options): spec for spec in specs}
+        for future in as_completed(futures):
+            try:
+                yield future.result()
+            except Exception as err:  # the worker process itself died
+                yield Outcome(str(futures[future].path), "failed", f"worker died: {err!r}")
+
+
+def _ray(specs, out, options, workers, address) -> Iterator[Outcome]:
+    import ray
+
+    env = {k: "1" for k in THREAD_VARIABLES}
+    if address:
+        ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
+    else:
+        ray.init(num_cpus=workers, runtime_env={"env_vars": env}, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1)(execute)
+        pending = {task.remote(spec, str(out), options): spec for spec in specs}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            spec = pending.pop(ready[0])
+            try:
+                outcome = ray.get(ready[0])
+            except Exception as err:
+                outcome = Outcome(str(spec.path), "failed", f"Ray task failed: {err!r}")
+            yield outcome
+    finally:
+        ray.shutdown()
+
+
+def run_all(
+    specs: list[RunSpec],
+    out: str | os.PathLike,
+    *,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    options: RunOptions | None = None,
+    log: Callable[[str], None] | None = None,
+    progress: bool = False,
+) -> list[Outcome]:
+    """Run every spec (longest first) and return their outcomes.
+
+    ``backend`` "local" runs ``workers`` spawned processes (1: in this
+    process); "ray" runs Ray tasks on the cluster at ``address`` (or on a
+    local Ray with ``workers`` CPUs). With ``options.gather`` the driver
+    writes the files each Ray task returns (clusters without a shared
+    filesystem).
+    """
+    from tqdm.auto import tqdm
+
+    options = options or RunOptions()
+    specs = sorted(_unique(specs), key=lambda s: -estimate_seconds(s.config))
+    if backend == "ray":
+        outcomes = _ray(specs, out, options, workers, address)
+    elif backend == "local" and workers > 1:
+        outcomes = _local(specs, out, options, workers)
+    elif backend == "local":
+        outcomes = (execute(spec, out, options) for spec in specs)
+    else:
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    done: list[Outcome] = []
+    with tqdm(total=len(specs), disable=not progress, desc="runs", unit="run") as bar:
+        for outcome in outcomes:
+            if outcome.files:
+                for name, data in outcome.files.items():
+                    write_atomic(Path(out) / outcome.path / name, data)
+            done.append(outcome)
+            failed = sum(o.status in ("failed", "interrupted") for o in done)
+            bar.set_postfix(failed=failed)
+            bar.update()
+            line = f"{outcome.status:11s} {outcome.path} ({outcome.wall_time_s:.0f} s)"
+            if outcome.status == "failed":
+                line += "\n" + outcome.message.rstrip()
+            if log is not None:
+                log(line)
+    return done
+
+
+def _unique(specs: list[RunSpec]) -> list[RunSpec]:
+    """One spec per folder (two sweeps may ask for the same run)."""
+    seen: dict[Path, RunSpec] = {}
+    for spec in specs:
+        other = seen.setdefault(spec.path, spec)
+        if other.config != spec.config:
+            raise ValueError(
+                f"two runs of different configurations would share the folder {spec.path}; "
+                "give their variants different labels"
+            )
+        if set(spec.snapshots) - set(other.snapshots):
+            seen[spec.path] = RunSpec(
+                other.config, other.variant, other.changes,
+                tuple(sorted(set(other.snapshots) | set(spec.snapshots))),
+            )  # fmt: skip
+    return list(seen.values())

@@ -1,0 +1,73 @@
+"""What a results folder holds: one line per run (``surprise-lib status``)."""
+
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+
+import pandas as pd
+
+from surprise_lib import results
+from surprise_lib.results import ResultsError
+
+__all__ = ["status_table"]
+
+
+def _alive(pid: int | None) -> bool:
+    if not pid:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _last(history: pd.DataFrame, column: str) -> float:
+    values = history[column].dropna() if column in history else pd.Series(dtype=float)
+    return float(values.iloc[-1]) if len(values) else float("nan")
+
+
+def status_table(root: str | os.PathLike) -> pd.DataFrame:
+    """One row per run folder under ``root``: run, status, epochs done of all,
+    wall time, last Teacher and Student returns. A run whose manifest says
+    running but whose process on this host is gone shows as "stopped"; a
+    folder that cannot be read shows as "unreadable" with the reason."""
+    rows = []
+    root = Path(root)
+    for run_dir in results.run_dirs(root) if root.is_dir() else []:
+        name = run_dir.relative_to(root).as_posix()
+        try:
+            manifest = results.read_manifest(run_dir)
+            status = manifest["status"]
+            history = (
+                results.read_history(run_dir, manifest)
+                if (run_dir / "history.csv").exists()
+                else pd.DataFrame()
+            )
+        except ResultsError as err:
+            rows.append({"run": name, "status": "unreadable", "note": str(err)})
+            continue
+        here = manifest.get("host") == platform.node()
+        if status == "running" and here and not _alive(manifest.get("pid")):
+            status = "stopped"
+        rows.append(
+            {
+                "run": name,
+                "status": status,
+                "epochs": f"{manifest.get('epochs_done') or 0}/{manifest['epochs']}",
+                "wall_time_min": round((manifest.get("wall_time_s") or 0.0) / 60, 1),
+                "teacher_return": _last(history, "teacher_return"),
+                "student_return": _last(history, "student_return"),
+                "note": (manifest.get("error") or "").strip().splitlines()[-1:][0:1],
+            }
+        )
+    table = pd.DataFrame(rows)
+    if "note" in table:
+        table["note"] = table["note"].map(
+            lambda n: n[0] if isinstance(n, list) and n else (n or "")
+        )
+    return table

@@ -1,0 +1,283 @@
+"""Sweeps as data: experiments x methods x seeds x setting variants.
+
+A :class:`Sweep` expands into :class:`RunSpec`\\ s, one per run, each with
+its full :class:`~surprise_lib.teaching.TeachingConfig` and the folder it
+writes to, ``<experiment>/<method>/<variant>/seed<k>``. Sweeps share that
+layout, so a run that two sweeps ask for (Fig. 2's MountainCar runs are also
+the model-fidelity study's) is computed once.
+
+The paper's figures are named sweeps (:data:`SWEEPS`); a sweep can also be
+given as a small TOML or JSON file::
+
+    name = "my-students"
+    experiments = ["cartpole"]
+    methods = ["ours", "surprise"]
+    seeds = [0, 1, 2]
+    [[variants]]
+    label = "track-1.8"
+    changes = { student_env_kwargs = { x_limit = 1.8 } }
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from surprise_lib import checks
+from surprise_lib.config import METHODS, TeachingConfig
+from surprise_lib.dynamics import BOOK_MODEL
+from surprise_lib.envs import CARTPOLE, EXPERIMENTS, HALFCHEETAH, MOUNTAINCAR
+from surprise_lib.settings import nest
+
+__all__ = ["SWEEPS", "RunSpec", "Sweep", "Variant", "estimate_seconds", "load_sweep"]
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A named set of setting changes (dotted names, e.g. ``"teacher.trpo.max_kl"``)."""
+
+    label: str = "default"
+    changes: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._=,+-]{0,99}", self.label):
+            raise ValueError(
+                f"variant label must be 1-100 letters, digits or ._=,+- (a folder name), "
+                f"got {self.label!r}"
+            )
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: its configuration and where its results go."""
+
+    config: TeachingConfig
+    variant: str = "default"
+    changes: dict[str, Any] = field(default_factory=dict)
+    snapshots: tuple[int, ...] = ()
+
+    @property
+    def path(self) -> Path:
+        c = self.config
+        return Path(c.experiment, c.method, self.variant, f"seed{c.seed}")
+
+
+def _snapshot_epochs(name: str, value: Any, epochs: int) -> tuple[int, ...]:
+    out = tuple(checks.integer(f"{name} entry", v, minimum=0) for v in value)
+    if any(v > epochs for v in out):
+        raise ValueError(f"{name} must lie in [0, {epochs}] (the run's epochs), got {out}")
+    return tuple(sorted(set(out)))
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """experiments x methods x seeds x variants, with ``base`` changes for all.
+
+    ``seeds_by_experiment`` overrides ``seeds`` for the experiments it names;
+    ``snapshots`` are the epochs at which to save the Teacher's policy, per
+    experiment (Fig. 3 replays them).
+    """
+
+    name: str
+    experiments: tuple[str, ...]
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...] = (0, 1, 2)
+    variants: tuple[Variant, ...] = (Variant(),)
+    base: dict[str, Any] = field(default_factory=dict)
+    seeds_by_experiment: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    snapshots: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    description: str = ""
+
+    def runs(self, seeds: tuple[int, ...] | None = None) -> list[RunSpec]:
+        """Every run, configurations built and checked (``seeds`` replaces the sweep's)."""
+        for name in self.experiments:
+            checks.one_of("experiment", name, EXPERIMENTS)
+        for method in self.methods:
+            checks.one_of("method", method, METHODS)
+        specs = []
+        for experiment in self.experiments:
+            for method in self.methods:
+                for variant in self.variants:
+                    run_seeds = seeds or self.seeds_by_experiment.get(experiment, self.seeds)
+                    for seed in run_seeds:
+                        changes = {**self.base, **variant.changes}
+                        data = nest(
+                            {**changes, "experiment": experiment, "method": method, "seed": seed}
+                        )
+                        try:
+                            config = TeachingConfig.from_dict(data)
+                        except ValueError as err:
+                            raise ValueError(
+                                f"sweep {self.name!r}, {experiment}/{method}/{variant.label}/"
+                                f"seed {seed}: {err}"
+                            ) from None
+                        snaps = _snapshot_epochs(
+                            "snapshots", self.snapshots.get(experiment, ()), config.epochs
+                        )
+                        specs.append(RunSpec(config, variant.label, changes, snaps))
+        return specs
+
+
+# Teacher env steps per second of one run on one core, measured with this
+# library's runner (see the book's "Reproducing every figure" page): used
+# only to estimate a sweep's cost before it runs.
+MEASURED_STEPS_PER_SECOND = {
+    (MOUNTAINCAR, True): 4000.0,
+    (MOUNTAINCAR, False): 6000.0,
+    (CARTPOLE, True): 4000.0,
+    (CARTPOLE, False): 6000.0,
+    (HALFCHEETAH, True): 3500.0,
+    (HALFCHEETAH, False): 5500.0,
+}
+
+
+def estimate_seconds(config: TeachingConfig) -> float:
+    """Estimated single-core wall time of a run, from the measured speeds."""
+    rate = MEASURED_STEPS_PER_SECOND[(config.env_id, config.has_student)]
+    return config.epochs * config.batch_size / rate
+
+
+CLASSIC_SEEDS = tuple(range(10))
+CHEETAH_SEEDS = tuple(range(5))
+_SEEDS = {"halfcheetah": CHEETAH_SEEDS, "halfcheetah-headangle": CHEETAH_SEEDS}
+_ETA_T = (0.0, 0.001, 0.003, 0.01, 0.03, 0.1)
+_ETA_S = (0.0, 0.005, 0.015, 0.05, 0.15, 0.5)
+
+SWEEPS: dict[str, Sweep] = {
+    s.name: s
+    for s in (
+        Sweep(
+            "fig1",
+            ("mountaincar", "cartpole", "halfcheetah"),
+            ("ours", "surprise", "trpo", "ppo"),
+            CLASSIC_SEEDS,
+            seeds_by_experiment=_SEEDS,
+            description="Fig. 1: identical Teacher and Student",
+        ),
+        Sweep(
+            "fig2",
+            ("mountaincar-power", "cartpole-xlimit", "cartpole-polemass", "halfcheetah-headangle"),
+            ("ours", "surprise"),
+            CLASSIC_SEEDS,
+            seeds_by_experiment=_SEEDS,
+            snapshots={"mountaincar-power": (0, 100, 200)},
+            description="Fig. 2 (and Fig. 3's runs): heterogeneous Students",
+        ),
+        Sweep(
+            "fig3",
+            ("mountaincar-power",),
+            ("ours", "surprise"),
+            CLASSIC_SEEDS,
+            snapshots={"mountaincar-power": (0, 100, 200)},
+            description="Fig. 3: what the Teacher demonstrates (the runs of Fig. 2)",
+        ),
+        Sweep(
+            "fig4",
+            ("halfcheetah-headangle",),
+            ("ours",),
+            CHEETAH_SEEDS,
+            variants=(Variant("eta0_student=0.005", {"eta0_student": 0.005}),),
+            description="Fig. 4: a larger Student-surprise weight (0.001 is fig2's)",
+        ),
+        Sweep(
+            "model-fidelity",
+            ("mountaincar-power",),
+            ("ours", "surprise"),
+            CLASSIC_SEEDS,
+            variants=(Variant(), Variant("book-model", {"dynamics": BOOK_MODEL.to_dict()})),
+            snapshots={"mountaincar-power": (0, 100, 200)},
+            description="the authors' dynamics model against the book's sharper one",
+        ),
+        Sweep(
+            "eta-grid",
+            ("mountaincar-power", "cartpole-xlimit"),
+            ("ours",),
+            (0, 1, 2),
+            variants=tuple(
+                Variant(
+                    f"eta0_teacher={t},eta0_student={s}", {"eta0_teacher": t, "eta0_student": s}
+                )
+                for t in _ETA_T
+                for s in _ETA_S
+            ),
+            description="the two surprise weights on a grid",
+        ),
+        Sweep(
+            "smoke",
+            ("mountaincar-power", "cartpole-xlimit"),
+            ("ours", "trpo"),
+            (0, 1),
+            base={"epochs": 3, "batch_size": 200},
+            description="tiny runs that check the runner end to end in seconds",
+        ),
+    )
+}
+
+
+def load_sweep(name_or_file: str) -> Sweep:
+    """A named sweep of :data:`SWEEPS`, or one read from a ``.toml`` / ``.json`` file."""
+    if name_or_file in SWEEPS:
+        return SWEEPS[name_or_file]
+    path = Path(name_or_file)
+    if path.suffix not in (".toml", ".json") or not path.is_file():
+        raise ValueError(
+            f"sweep must be one of {', '.join(SWEEPS)} or a .toml/.json file; got {name_or_file!r}"
+        )
+    try:
+        data = (
+            tomllib.loads(path.read_text())
+            if path.suffix == ".toml"
+            else json.loads(path.read_text())
+        )
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: not valid {path.suffix[1:].upper()} ({err})") from None
+    return sweep_from_dict(data, str(path))
+
+
+def sweep_from_dict(data: dict[str, Any], source: str = "sweep") -> Sweep:
+    allowed = {
+        "name", "experiments", "methods", "seeds", "variants", "base",
+        "seeds_by_experiment", "snapshots", "description",
+    }  # fmt: skip
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ValueError(
+            f"{source}: unknown key(s) {', '.join(unknown)}; allowed: {sorted(allowed)}"
+        )
+    for key in ("name", "experiments", "methods"):
+        if key not in data:
+            raise ValueError(f"{source}: missing key {key!r}")
+    variants = []
+    for i, v in enumerate(data.get("variants", [{}])):
+        if not isinstance(v, dict) or set(v) - {"label", "changes"}:
+            raise ValueError(f"{source}: variants[{i}] must be a table of label and changes")
+        variants.append(Variant(v.get("label", "default"), dict(_flatten(v.get("changes", {})))))
+    return Sweep(
+        name=str(data["name"]),
+        experiments=tuple(data["experiments"]),
+        methods=tuple(data["methods"]),
+        seeds=tuple(data.get("seeds", (0, 1, 2))),
+        variants=tuple(variants),
+        base=dict(_flatten(data.get("base", {}))),
+        seeds_by_experiment={k: tuple(v) for k, v in data.get("seeds_by_experiment", {}).items()},
+        snapshots={k: tuple(v) for k, v in data.get("snapshots", {}).items()},
+        description=str(data.get("description", "")),
+    )
+
+
+# Keyword arguments of environments are values, not nested settings.
+_VALUE_TABLES = ("teacher_env_kwargs", "student_env_kwargs")
+
+
+def _flatten(changes: dict[str, Any], prefix: str = ""):
+    """TOML tables of settings as dotted keys (environment keyword tables kept whole)."""
+    for key, value in changes.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and key not in _VALUE_TABLES:
+            yield from _flatten(value, f"{name}.")
+        else:
+            yield name, value
