@@ -338,7 +338,12 @@ def _ray(specs, out, options, workers, address) -> Iterator[Outcome]:
     if address:
         ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
     else:
-        ray.init(num_cpus=workers, runtime_env={"env_vars": env}, log_to_driver=False)
+        ray.init(
+            num_cpus=workers,
+            runtime_env={"env_vars": env},
+            log_to_driver=False,
+            include_dashboard=False,
+        )
     try:
         task = ray.remote(num_cpus=1)(execute)
         pending = {task.remote(spec, str(out), options): spec for spec in specs}

@@ -1,0 +1,303 @@
+"""The experiment runner: resume after SIGKILL and SIGTERM bit for bit, atomic
+writes, refusal of corrupt or foreign files, skipped and failed runs, the
+Ray backend against the local one, and the command line's help and errors.
+
+Every run here is tiny (a few epochs of a few hundred steps)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+
+from surprise_lib import results
+from surprise_lib.cli import main
+from surprise_lib.results import ResultsError, write_atomic
+from surprise_lib.runner import RunOptions, execute, run_all
+from surprise_lib.sweeps import RunSpec, Sweep, load_sweep
+from surprise_lib.teaching import TeachingConfig, run
+
+torch.set_num_threads(1)
+TINY = dict(epochs=4, batch_size=200)
+
+
+def spec(seed=0, experiment="mountaincar-power", method="ours", **changes) -> RunSpec:
+    cfg = TeachingConfig(experiment=experiment, method=method, seed=seed, **{**TINY, **changes})
+    return RunSpec(cfg, "tiny")
+
+
+def history(run_dir: Path) -> pd.DataFrame:
+    manifest = results.read_manifest(run_dir)
+    return results.read_history(run_dir, manifest).drop(columns="wall_time_s")
+
+
+def reference(cfg: TeachingConfig) -> pd.DataFrame:
+    """The history of the same run done in one go, as written to history.csv."""
+    import io
+
+    text = results.history_csv(run(cfg, progress=False))
+    return pd.read_csv(io.StringIO(text)).drop(columns="wall_time_s")
+
+
+# ---------------------------------------------------------------------- resume
+def _start(args: list[str], tmp_path: Path) -> subprocess.Popen:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "surprise_lib", "run", *args, "--out", str(tmp_path)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+
+
+def _wait_for_epochs(run_dir: Path, epochs: int, process: subprocess.Popen) -> None:
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        assert process.poll() is None, process.communicate()
+        try:
+            if results.read_manifest(run_dir).get("epochs_done", 0) >= epochs:
+                return
+        except ResultsError:
+            pass
+        time.sleep(0.05)
+    raise AssertionError(f"the run never reached {epochs} epochs")
+
+
+LONG = ["--experiment", "halfcheetah-headangle", "--epochs", "12", "--batch-size", "500"]
+LONG_CFG = TeachingConfig(experiment="halfcheetah-headangle", epochs=12, batch_size=500)
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
+def test_a_stopped_run_resumes_bit_identically(tmp_path: Path, how: str) -> None:
+    """Kill the process mid-run (after its checkpoint at epoch 4); running the
+    same command again resumes and gives exactly the uninterrupted history.
+    SIGTERM writes a checkpoint, marks the run interrupted and exits 1."""
+    args = [*LONG, "--checkpoint-every", "2", "--variant", "v", "--no-progress"]
+    process = _start(args, tmp_path)
+    run_dir = tmp_path / "halfcheetah-headangle/ours/v/seed0"
+    _wait_for_epochs(run_dir, 4, process)
+    process.send_signal(getattr(signal, how))
+    process.wait(timeout=120)
+    manifest = results.read_manifest(run_dir)
+    assert (run_dir / "checkpoint.pt").exists()
+    assert manifest["epochs_done"] < 12
+    if how == "SIGTERM":
+        assert process.returncode == 1
+        assert manifest["status"] == "interrupted"
+    resumed = _start(args, tmp_path)
+    resumed.wait(timeout=300)
+    assert resumed.returncode == 0, resumed.communicate()
+    assert results.read_manifest(run_dir)["status"] == "done"
+    assert not (run_dir / "checkpoint.pt").exists()
+    pd.testing.assert_frame_equal(history(run_dir), reference(LONG_CFG))
+
+
+def test_finished_runs_are_skipped_and_snapshots_saved(tmp_path: Path) -> None:
+    s = RunSpec(spec().config, "tiny", snapshots=(0, 2, 4))
+    first = execute(s, tmp_path)
+    assert first.status == "done"
+    policies = sorted(p.name for p in (tmp_path / s.path / "policies").iterdir())
+    assert policies == ["teacher_epoch0.pt", "teacher_epoch2.pt", "teacher_epoch4.pt"]
+    state = torch.load(tmp_path / s.path / "policies/teacher_epoch4.pt", weights_only=True)
+    assert "mean_net.0.weight" in state
+    stamp = (tmp_path / s.path / "history.csv").stat().st_mtime_ns
+    again = execute(s, tmp_path)
+    assert again.status == "skipped"
+    assert (tmp_path / s.path / "history.csv").stat().st_mtime_ns == stamp
+
+
+# ---------------------------------------------------------------------- atomic writes, bad files
+def test_a_crash_while_writing_leaves_the_old_file(tmp_path: Path, monkeypatch) -> None:
+    path = tmp_path / "history.csv"
+    write_atomic(path, "old contents\n")
+
+    def crash(*args, **kwargs):
+        raise OSError("disk gone")
+
+    monkeypatch.setattr(os, "replace", crash)
+    with pytest.raises(OSError, match="disk gone"):
+        write_atomic(path, "new contents that never land\n")
+    assert path.read_text() == "old contents\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["history.csv"]  # no temporary left
+
+
+def test_corrupt_partial_or_foreign_files_are_named(tmp_path: Path) -> None:
+    s = spec()
+    execute(s, tmp_path)
+    run_dir = tmp_path / s.path
+    csv = run_dir / "history.csv"
+    good = csv.read_bytes()
+    csv.write_bytes(good[: len(good) // 2])  # truncated
+    with pytest.raises(ResultsError, match=r"history\.csv.*hash"):
+        results.load(tmp_path)
+    csv.write_bytes(good)
+    results.load(tmp_path)  # restored: fine again
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    (run_dir / "manifest.json").write_text(json.dumps({**manifest, "format": "other/1"}))
+    with pytest.raises(ResultsError, match=r"manifest\.json.*not a surprise_lib run manifest"):
+        results.load(tmp_path)
+    (run_dir / "manifest.json").write_text("{not json")
+    with pytest.raises(ResultsError, match="not valid JSON"):
+        results.load(tmp_path)
+    # A manifest of another configuration: its config hash does not match.
+    other = spec(seed=1)
+    execute(other, tmp_path)
+    other_manifest = (tmp_path / other.path / "manifest.json").read_text()
+    (run_dir / "manifest.json").write_text(other_manifest)
+    with pytest.raises(ResultsError, match=r"config\.json.*does not match"):
+        results.load(tmp_path)
+
+
+def test_checkpoint_of_another_config_is_refused(tmp_path: Path) -> None:
+    s = spec()
+    run_dir = tmp_path / s.path
+    stopped = RunSpec(TeachingConfig(**{**s.config.to_dict(), "eta0_student": 0.2}), "tiny")
+    # Put another configuration's checkpoint in this run's folder.
+    execute(RunSpec(stopped.config, "other"), tmp_path, RunOptions(checkpoint_every=1))
+    from surprise_lib.runner import _checkpoint
+    from surprise_lib.teaching import TeachingLoop
+
+    run_dir.mkdir(parents=True)
+    _checkpoint(run_dir, stopped, TeachingLoop(stopped.config))
+    outcome = execute(s, tmp_path)
+    assert outcome.status == "failed"
+    assert "another configuration" in outcome.message and "restart" in outcome.message
+    (run_dir / "checkpoint.pt").write_bytes(b"\x00garbage")
+    assert "cannot be read" in execute(s, tmp_path).message
+    assert execute(s, tmp_path, RunOptions(restart=True)).status == "done"
+
+
+def test_a_folder_of_another_configuration_is_refused(tmp_path: Path) -> None:
+    s = spec()
+    execute(s, tmp_path)
+    changed = RunSpec(TeachingConfig(**{**s.config.to_dict(), "eta0_student": 0.2}), "tiny")
+    outcome = execute(changed, tmp_path)
+    assert outcome.status == "failed" and "another configuration" in outcome.message
+
+
+def test_a_failing_run_is_recorded_and_the_others_finish(tmp_path: Path, monkeypatch) -> None:
+    from surprise_lib.teaching import TeachingLoop
+
+    original = TeachingLoop.epoch
+
+    def epoch(self):
+        if self.cfg.seed == 1 and len(self.rows) == 2:
+            raise RuntimeError("injected failure")
+        return original(self)
+
+    monkeypatch.setattr(TeachingLoop, "epoch", epoch)
+    specs = [spec(0), spec(1), spec(2)]
+    outcomes = {o.path: o.status for o in run_all(specs, tmp_path)}
+    assert sorted(outcomes.values()) == ["done", "done", "failed"]
+    manifest = results.read_manifest(tmp_path / specs[1].path)
+    assert manifest["status"] == "failed" and "injected failure" in manifest["error"]
+    table = results.load(tmp_path)
+    assert sorted(table.seed.unique()) == [0, 2]
+    assert {"experiment", "method", "seed", "variant", "run"} <= set(table.columns)
+
+
+def test_sweep_exit_status_and_status_table(tmp_path: Path, capsys) -> None:
+    sweep_file = tmp_path / "tiny.toml"
+    sweep_file.write_text(
+        'name = "tiny"\nexperiments = ["cartpole"]\nmethods = ["ours"]\nseeds = [0]\n'
+        "base = { epochs = 2, batch_size = 100 }\n"
+        '[[variants]]\nlabel = "track-1.8"\nchanges = { student_env_kwargs = { x_limit = 1.8 } }\n'
+    )
+    out = tmp_path / "out"
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--workers", "1"]) == 0
+    config = results.read_config(out / "cartpole/ours/track-1.8/seed0")
+    assert config.student_env_kwargs == {"x_limit": 1.8}
+    assert main(["status", str(out)]) == 0
+    assert "cartpole/ours/track-1.8/seed0" in capsys.readouterr().out
+    assert "tiny" in (out / "logs" / "tiny.log").read_text()
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--dry-run"]) == 0
+    assert "1 runs" in capsys.readouterr().out
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_ray_backend_gives_the_local_histories(tmp_path: Path) -> None:
+    """Two tiny runs on a local Ray of 2 CPUs equal the same runs done locally,
+    with the files written by the tasks and, with gather, by the driver."""
+    pytest.importorskip("ray")
+    specs = [spec(0, experiment="cartpole-xlimit"), spec(1, experiment="cartpole-xlimit")]
+    run_all(specs, tmp_path / "local")
+    run_all(specs, tmp_path / "ray", backend="ray", workers=2)
+    for s in specs:
+        pd.testing.assert_frame_equal(
+            history(tmp_path / "local" / s.path), history(tmp_path / "ray" / s.path)
+        )
+
+
+# ---------------------------------------------------------------------- the command line
+def _every_field(cls, prefix=""):
+    import dataclasses
+    import typing
+
+    from surprise_lib.settings import Settings
+
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        if isinstance(hint, type) and issubclass(hint, Settings):
+            yield from _every_field(hint, f"{prefix}{f.name}.")
+        else:
+            yield f"{prefix}{f.name}".replace("_", "-")
+
+
+def test_help_lists_every_configuration_field(capsys) -> None:
+    os.environ["COLUMNS"] = "200"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    flags = set(re.findall(r"--([a-z0-9.-]+)", text))
+    missing = [name for name in _every_field(TeachingConfig) if name not in flags]
+    assert not missing, missing
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--experiment", "moutaincar"], "moutaincar"),
+        (["--eta0-student", "-0.1"], "eta0_student"),
+        (["--eta0-teacher", "nan"], "eta0_teacher"),
+        (["--experiment", "cartpole", "--student-env-kwargs", "power", "2"], "power"),
+        (["--experiment", "cartpole", "--student-env-kwargs", "x_limit", "-1"], "x_limit"),
+        (["--teacher.trpo.max-kl", "0"], "max_kl"),
+    ],
+)
+def test_bad_values_exit_with_a_message_naming_them(args, needle, tmp_path, capsys) -> None:
+    code = None
+    try:
+        code = main(["run", *args, "--out", str(tmp_path)])
+    except SystemExit as exit_info:  # tyro rejects what it cannot parse
+        code = exit_info.code
+    assert code == 2
+    captured = capsys.readouterr()
+    assert needle in captured.err + captured.out
+    assert not any(tmp_path.iterdir())
+
+
+def test_named_sweeps_expand_and_share_folders() -> None:
+    fig2 = {s.path: s for s in load_sweep("fig2").runs()}
+    fidelity = {s.path: s for s in load_sweep("model-fidelity").runs()}
+    shared = set(fig2) & set(fidelity)
+    assert len(shared) == 20  # mountaincar-power x ours, surprise x 10 seeds
+    for path in shared:
+        assert fig2[path].config == fidelity[path].config
+    assert len(load_sweep("fig1").runs()) == 2 * 4 * 10 + 4 * 5
+    grid = load_sweep("eta-grid").runs()
+    assert len(grid) == 2 * 36 * 3
+    with pytest.raises(ValueError, match="sweep must be one of"):
+        load_sweep("fig9")
+    with pytest.raises(ValueError, match="experiment"):
+        Sweep("bad", ("moutaincar",), ("ours",)).runs()
