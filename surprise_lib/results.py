@@ -81,8 +81,9 @@ def sha256(data: str | bytes) -> str:
 
 
 def history_csv(history: pd.DataFrame) -> str:
-    """The exact text written to ``history.csv`` (floats in full precision)."""
-    return history.to_csv(index=False, float_format="%.17g")
+    """The exact text written to ``history.csv``: floats to 10 significant
+    digits, which holds every float32 quantity of the table exactly."""
+    return history.to_csv(index=False, float_format="%.10g")
 
 
 @functools.cache
