@@ -32,8 +32,20 @@ test: $(STAMP) assets
 	MUJOCO_GL=egl BOOK_SRC=$(TEST_SRC) $(PY) -m pytest $(TEST_SRC)/notebooks tests \
 		--nbmake --overwrite $(PYTEST_ARGS)
 
+# JupyterLab on the chapters (LAB_DIR), with .venv's kernel, its widget
+# extension and jupyterlab-myst: JUPYTER_PREFER_ENV_PATH puts .venv ahead of a
+# user's own Jupyter folders even when another user owns .venv. JupyterLab will
+# not start as root unless told to, and containers often run as root, so
+# --allow-root is passed for root only; a normal user's server is unchanged.
+# It prints the address to open (with its token). LAB_ARGS adds options, e.g.
+#   make lab LAB_ARGS="--no-browser --port=8899"
+#   make lab LAB_DIR=build/book-src/notebooks   # the chapters `make test` ran
+LAB_DIR ?= notebooks
+LAB_ARGS ?=
+LAB_ROOT := $(if $(filter 0,$(shell id -u)),--allow-root)
+
 lab: $(STAMP)
-	$(VENV)/bin/jupyter lab notebooks/
+	JUPYTER_PREFER_ENV_PATH=1 $(VENV)/bin/jupyter lab $(LAB_ROOT) $(LAB_ARGS) $(LAB_DIR)
 
 clean:
 	rm -rf build book/_build book/_static/vendor
