@@ -8,13 +8,21 @@ what they define with `surprise_lib`.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 from notebook_cells import simplified
 
 from surprise_lib import surprise
-from surprise_lib.dynamics import GaussianDynamics, gaussian_nll, soft_clamp
+from surprise_lib.dynamics import (
+    BOOK_MODEL,
+    DynamicsSettings,
+    GaussianDynamics,
+    gaussian_nll,
+    soft_clamp,
+)
 
 torch.set_num_threads(1)
 
@@ -56,8 +64,9 @@ def test_chapter3_kl_by_hand_matches_library(chapter3):
     obs = torch.randn(300, 2, generator=g)
     act = torch.rand(300, 1, generator=g) * 2 - 1
     models = []
-    for seed, scale in [(0, 0.1), (1, 0.4)]:
-        m = GaussianDynamics(2, 1, (16, 16), seed=seed, lr=1e-3)
+    # The sharp model (the chapter's maps) and the authors' one with its variance floor.
+    for seed, scale, settings in [(0, 0.1, BOOK_MODEL), (1, 0.4, DynamicsSettings())]:
+        m = GaussianDynamics(2, 1, (16, 16), seed=seed, settings=replace(settings, lr=1e-3))
         m.fit(obs, act, obs + scale * act + 0.05 * torch.randn(300, 2, generator=g), n_steps=20)
         models.append(m)
     teacher, student = models
