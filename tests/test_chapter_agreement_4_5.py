@@ -18,9 +18,11 @@ import torch
 from notebook_cells import simplified
 from torch.distributions import kl_divergence
 from torch.func import functional_call
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from surprise_lib import trpo
-from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, flat_params, set_flat_params
+from surprise_lib import learning, trpo
+from surprise_lib.policies import CategoricalPolicy, GaussianPolicy
+from surprise_lib.trpo import TRPOSettings
 
 torch.set_num_threads(1)
 
@@ -33,8 +35,8 @@ def chapter4() -> dict:
     namespace = simplified(
         "04_trpo.ipynb",
         kl_divergence=kl_divergence,
-        flat_params=flat_params,
-        set_flat_params=set_flat_params,
+        parameters_to_vector=parameters_to_vector,
+        vector_to_parameters=vector_to_parameters,
     )
     for name in ("gae_by_hand", "make_fisher_vector", "cg_by_hand", "trpo_step_by_hand"):
         assert name in namespace, f"chapter 4's simplified cells no longer define {name}"
@@ -55,13 +57,13 @@ def batch_for(policy: torch.nn.Module, n: int = 300) -> tuple[torch.Tensor, ...]
     obs = torch.randn(n, policy.obs_dim, generator=g, dtype=torch.float64)
     with torch.no_grad():
         act = policy(obs).sample()
-    adv = trpo.centre(torch.randn(n, generator=g, dtype=torch.float64))
+    adv = learning.centre(torch.randn(n, generator=g, dtype=torch.float64))
     return obs, act, adv
 
 
 @pytest.mark.parametrize(("gamma", "lam"), [(0.99, 0.98), (0.9, 0.5), (1.0, 1.0)])
 def test_gae_by_hand_matches_library(chapter4, gamma, lam):
-    """Column by column, gae_by_hand equals trpo.gae with terminations and cut-offs."""
+    """Column by column, gae_by_hand equals learning.gae with terminations and cut-offs."""
     g = torch.Generator().manual_seed(2)
     t, n = 60, 3
     rewards = torch.randn(t, n, generator=g, dtype=torch.float64)
@@ -69,7 +71,7 @@ def test_gae_by_hand_matches_library(chapter4, gamma, lam):
     next_values = torch.randn(t, n, generator=g, dtype=torch.float64)
     terminated = torch.rand(t, n, generator=g) < 0.05
     done = terminated | (torch.rand(t, n, generator=g) < 0.05)
-    expected, _ = trpo.gae(rewards, values, next_values, terminated, done, gamma, lam)
+    expected, _ = learning.gae(rewards, values, next_values, terminated, done, gamma, lam)
     by_hand = torch.stack(
         [
             chapter4["gae_by_hand"](
@@ -119,7 +121,7 @@ def test_fisher_vector_matches_hessian_of_kl(chapter4, index):
             offset += math.prod(shape)
         return kl_divergence(old, functional_call(policy, params, (obs,))).mean()
 
-    theta = flat_params(policy)
+    theta = parameters_to_vector(policy.parameters()).detach()
     fisher = torch.autograd.functional.hessian(mean_kl_at, theta)
     damping = 1e-3
     fisher_vector = chapter4["make_fisher_vector"](policy, obs, damping)
@@ -128,17 +130,23 @@ def test_fisher_vector_matches_hessian_of_kl(chapter4, index):
 
 
 @pytest.mark.parametrize("index", [0, 1], ids=["categorical", "gaussian"])
-@pytest.mark.parametrize("max_kl", [0.01, 0.001])
-def test_trpo_step_by_hand_matches_library(chapter4, index, max_kl):
+@pytest.mark.parametrize(("max_kl", "damping"), [(0.01, 1e-5), (0.001, 1e-5), (0.01, 0.1)])
+def test_trpo_step_by_hand_matches_library(chapter4, index, max_kl, damping):
     """trpo_step_by_hand and trpo.trpo_step make the same update of the same policy."""
     policy = tiny_policies()[index]
     obs, act, adv = batch_for(policy)
     mine, theirs = copy.deepcopy(policy), copy.deepcopy(policy)
-    result = chapter4["trpo_step_by_hand"](mine, obs, act, adv, max_kl=max_kl)
-    stats = trpo.trpo_step(theirs, obs, act, adv, max_kl=max_kl)
+    result = chapter4["trpo_step_by_hand"](mine, obs, act, adv, max_kl=max_kl, damping=damping)
+    settings = TRPOSettings(max_kl=max_kl, cg_damping=damping)
+    stats = trpo.trpo_step(theirs, obs, act, adv, settings)
     assert stats.accepted == (result is not None)
     if result is not None:
         backtracks, kl = result
         assert backtracks == stats.backtracks
         assert kl == pytest.approx(stats.kl, rel=1e-9)
-    torch.testing.assert_close(flat_params(mine), flat_params(theirs), rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(
+        parameters_to_vector(mine.parameters()),
+        parameters_to_vector(theirs.parameters()),
+        rtol=1e-10,
+        atol=1e-12,
+    )
