@@ -15,7 +15,7 @@ import pytest
 import torch
 from notebook_cells import simplified
 
-from surprise_lib.bc import behaviour_clone, imitation_loss
+from surprise_lib.bc import CloneSettings, behaviour_clone, imitation_loss
 from surprise_lib.policies import GaussianPolicy
 from surprise_lib.teaching import TeachingConfig, TeachingLoop
 
@@ -59,7 +59,7 @@ def test_chapter6_clone_by_hand_matches_library(chapter6):
     )  # fmt: skip
     losses_b = behaviour_clone(
         b, torch.optim.Adam(b.parameters(), lr=1e-3), obs, act,
-        minibatches=16, epochs=3, generator=torch.Generator().manual_seed(2),
+        CloneSettings(minibatches_per_epoch=16, epochs=3), torch.Generator().manual_seed(2),
     )  # fmt: skip
     assert len(losses_a) == len(losses_b)
     np.testing.assert_allclose(losses_a, losses_b, rtol=1e-5)
