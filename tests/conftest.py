@@ -25,7 +25,8 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent  # the virtual environment running the tests
-BOOK_SOURCES = ("_config.yml", "book", "notebooks")
+# The committed results travel with the chapters that plot them.
+BOOK_SOURCES = ("_config.yml", "book", "notebooks", "results")
 TOC = Path("book") / "_toc.yml"
 
 
