@@ -257,3 +257,16 @@ def test_our_trpo_matches_sb3_contrib_on_cartpole():
     mean_ours, mean_theirs = float(np.mean(ours)), float(np.mean(theirs))
     assert mean_ours > 150 and mean_theirs > 150, (ours, theirs)
     assert mean_ours >= 0.6 * mean_theirs, (ours, theirs)
+
+
+def test_balancing_teacher_without_student_weight_is_surprise_maximisation():
+    """ours with eta0_S = 0 is the surprise baseline, draw for draw: the two
+    methods differ in nothing but the Student-surprise term."""
+    common = dict(experiment="mountaincar-power", seed=2, epochs=3, batch_size=400)
+    ours = run(TeachingConfig(method="ours", eta0_student=0.0, **common), progress=False)
+    baseline = run(TeachingConfig(method="surprise", **common), progress=False)
+    pd.testing.assert_frame_equal(
+        ours.drop(columns="wall_time_s"), baseline.drop(columns="wall_time_s")
+    )
+    with_term = run(TeachingConfig(method="ours", **common), progress=False)
+    assert not with_term.drop(columns="wall_time_s").equals(ours.drop(columns="wall_time_s"))
