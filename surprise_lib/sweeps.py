@@ -122,16 +122,17 @@ class Sweep:
         return specs
 
 
-# Teacher env steps per second of one run on one core, measured with this
-# library's runner (see the book's "Reproducing every figure" page): used
-# only to estimate a sweep's cost before it runs.
+# Teacher env steps per second of one run, measured with this library's
+# runner on a 2-core machine running two runs at once (the book's
+# "Reproducing every figure" page): only used to estimate a sweep's cost
+# before it runs. Keyed by (environment, whether a Student is trained).
 MEASURED_STEPS_PER_SECOND = {
-    (MOUNTAINCAR, True): 4000.0,
-    (MOUNTAINCAR, False): 6000.0,
-    (CARTPOLE, True): 4000.0,
-    (CARTPOLE, False): 6000.0,
-    (HALFCHEETAH, True): 3500.0,
-    (HALFCHEETAH, False): 5500.0,
+    (MOUNTAINCAR, True): 2500.0,
+    (MOUNTAINCAR, False): 4000.0,
+    (CARTPOLE, True): 2500.0,
+    (CARTPOLE, False): 3000.0,
+    (HALFCHEETAH, True): 2000.0,
+    (HALFCHEETAH, False): 2000.0,
 }
 
 
