@@ -18,4 +18,5 @@ parts:
   - caption: Appendix
     chapters:
       - file: book/fidelity
+      - file: book/reproducing
       - file: book/references

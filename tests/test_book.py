@@ -27,6 +27,7 @@ OFFLINE = "_static/widgets-offline.js"
 HEADINGS = {
     "book/intro": "Balancing Surprise",
     "book/fidelity": "Fidelity notes",
+    "book/reproducing": "Reproducing every figure",
     "book/references": "References",
     "notebooks/01_sparse_rewards": "Sparse reward",
     "notebooks/02_dynamics": "Learning the dynamics",
