@@ -12,9 +12,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
-from surprise_lib import checks
+from surprise_lib import checks, fastmlp
 from surprise_lib.learning import minibatches
 from surprise_lib.settings import Settings, setting
 
@@ -51,6 +52,10 @@ def behaviour_clone(
     Each of ``settings.epochs`` passes is split into
     ``settings.minibatches_per_epoch`` shuffled minibatches, one Adam step
     each (the learning rate is the optimiser's). Returns the loss of every step.
+
+    This library's policies trained by ``torch.optim.Adam`` take their steps in
+    :mod:`surprise_lib.fastmlp` (the same mathematics without autograd's
+    per-step overhead); any other module or optimizer goes through autograd.
     """
     s = settings or CloneSettings()
     n = obs.shape[0]
@@ -59,6 +64,31 @@ def behaviour_clone(
     if act.shape[0] != n:
         raise ValueError(f"obs has {n} rows but act has {act.shape[0]}")
     size = max(1, math.ceil(n / s.minibatches_per_epoch))
+    net = fastmlp.network(policy, min(size, n), optimizer, (obs, act))
+    head = fastmlp.policy_head(policy, net, act) if net is not None else None
+    if head is None:
+        return _behaviour_clone_autograd(policy, optimizer, obs, act, s, size, generator)
+    losses = []
+    with net:
+        for _ in range(s.epochs):
+            for o, a in minibatches(obs, act, size=size, generator=generator):
+                log_p = head.log_prob(net.forward(o), a.numpy())
+                losses.append(-float(log_p.mean()))
+                net.backward(head.backward(np.full(len(o), -1 / len(o), np.float32)))
+                net.step()
+    return losses
+
+
+def _behaviour_clone_autograd(
+    policy: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    obs: torch.Tensor,
+    act: torch.Tensor,
+    s: CloneSettings,
+    size: int,
+    generator: torch.Generator | None,
+) -> list[float]:
+    """:func:`behaviour_clone` through autograd and ``optimizer.step()``."""
     losses = []
     for _ in range(s.epochs):
         for o, a in minibatches(obs, act, size=size, generator=generator):

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from surprise_lib import checks
+from surprise_lib import checks, fastmlp
 from surprise_lib.settings import Settings, setting
 
 
@@ -93,8 +93,41 @@ def fit_value_function(
     generator: torch.Generator | None = None,
 ) -> float:
     """Regress ``value_fn(obs)`` (N,) on ``returns`` (N,) by minibatch Adam;
-    returns the last epoch's mean squared error."""
+    returns the last epoch's mean squared error.
+
+    A :class:`~surprise_lib.policies.ValueFunction` trained by
+    ``torch.optim.Adam`` takes its steps in :mod:`surprise_lib.fastmlp`
+    (the same mathematics without autograd's per-step overhead); any other
+    module or optimizer goes through autograd.
+    """
     settings = settings or ValueSettings()
+    rows = min(settings.minibatch_size, obs.shape[0])
+    net = fastmlp.network(value_fn, rows, optimizer, (obs, returns))
+    if net is None:
+        return _fit_value_function_autograd(value_fn, optimizer, obs, returns, settings, generator)
+    last_epoch = 0.0
+    with net:
+        for _ in range(settings.epochs):
+            last_epoch = 0.0
+            for x, y in minibatches(
+                obs, returns, size=settings.minibatch_size, generator=generator
+            ):
+                loss, d_out = fastmlp.mse(net.forward(x), y.numpy())
+                net.backward(d_out)
+                net.step()
+                last_epoch += loss * len(x)
+    return last_epoch / obs.shape[0]
+
+
+def _fit_value_function_autograd(
+    value_fn: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    obs: torch.Tensor,
+    returns: torch.Tensor,
+    settings: ValueSettings,
+    generator: torch.Generator | None,
+) -> float:
+    """:func:`fit_value_function` through autograd and ``optimizer.step()``."""
     last_epoch = torch.zeros(())
     for _ in range(settings.epochs):
         last_epoch = torch.zeros(())

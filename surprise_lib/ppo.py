@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import torch
 
-from surprise_lib import checks
+from surprise_lib import checks, fastmlp
 from surprise_lib.learning import minibatches
 from surprise_lib.settings import Settings, setting
 
@@ -52,8 +52,45 @@ def ppo_step(
         settings: clipping range, epochs and minibatch size (:class:`PPOSettings`);
             the optimiser's learning rate is set where it is built.
         generator: draws the minibatch order.
+
+    This library's policies trained by ``torch.optim.Adam`` take their steps in
+    :mod:`surprise_lib.fastmlp` (the same mathematics without autograd's
+    per-step overhead); any other module or optimizer goes through autograd.
     """
     s = settings or PPOSettings()
+    net = fastmlp.network(policy, obs.shape[0], optimizer, (obs, act, advantages))
+    head = fastmlp.policy_head(policy, net, act) if net is not None else None
+    if head is None:
+        return _ppo_step_autograd(policy, optimizer, obs, act, advantages, s, generator)
+    total = 0.0
+    with net:
+        old_logp = torch.from_numpy(head.log_prob(net.forward(obs, derivatives=False), act.numpy()))
+        for _ in range(s.epochs):
+            total = 0.0
+            batches = minibatches(
+                obs, act, old_logp, advantages, size=s.minibatch_size, generator=generator
+            )
+            for o, a, logp, adv in batches:
+                new_logp = head.log_prob(net.forward(o), a.numpy())
+                objective, w = fastmlp.clipped_surrogate(
+                    new_logp, logp.numpy(), adv.numpy(), s.clip
+                )
+                net.backward(head.backward(w))
+                net.step()
+                total += objective * len(o)
+    return total / obs.shape[0]
+
+
+def _ppo_step_autograd(
+    policy: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    obs: torch.Tensor,
+    act: torch.Tensor,
+    advantages: torch.Tensor,
+    s: PPOSettings,
+    generator: torch.Generator | None,
+) -> float:
+    """:func:`ppo_step` through autograd and ``optimizer.step()``."""
     with torch.no_grad():
         old_logp = policy(obs).log_prob(act)
     total = 0.0
