@@ -15,9 +15,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from torch.distributions import kl_divergence
 from torch.nn.utils import parameters_to_vector
 
-from surprise_lib import bc, fastmlp, learning, ppo
+from surprise_lib import bc, fastmlp, learning, ppo, trpo
 from surprise_lib.dynamics import AUTHORS_MODEL, BOOK_MODEL, GaussianDynamics, gaussian_nll
 from surprise_lib.dynamics import soft_clamp as torch_soft_clamp
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
@@ -260,6 +261,83 @@ def test_dynamics_gradient_equals_float64_autograd(settings):
         torch.testing.assert_close(p.grad, q.grad.float(), **GRAD, msg=name)
 
 
+# --------------------------------------------------------------------------- TRPO
+@pytest.mark.parametrize("index", [0, 1], ids=["gaussian", "categorical"])
+def test_fast_fisher_vector_product_is_the_kl_hessian(index):
+    """J^T M J v / N (+ the log-std block) equals the autograd Hessian of the
+    mean KL times v, and the library's double-backward product."""
+    policy = policies()[index]
+    obs, act, _ = batch(policy, n=64)
+    params = list(policy.parameters())
+    names = [name for name, _ in policy.named_parameters()]
+    with torch.no_grad():
+        old = policy(obs)
+
+    def mean_kl(flat):
+        tensors, offset = [], 0
+        for p in params:
+            tensors.append(flat[offset : offset + p.numel()].view_as(p))
+            offset += p.numel()
+        out = torch.func.functional_call(policy, dict(zip(names, tensors, strict=True)), (obs,))
+        return kl_divergence(old, out).mean()
+
+    theta = parameters_to_vector(params).detach()
+    hessian = torch.autograd.functional.hessian(mean_kl, theta)
+    net = fastmlp.network(policy, len(obs), None, (obs, act))
+    head = fastmlp.policy_head(policy, net, act)
+    head.log_prob(net.forward(obs), act.numpy())
+    order = torch.cat([torch.arange(*_span(policy, p)) for p in net.params])
+    v = torch.randn(len(theta), generator=torch.Generator().manual_seed(1))
+    net.backward(head.metric(net.jvp(v[order]), v[order]) / len(obs))
+    fast = torch.empty_like(v)
+    fast[order] = torch.from_numpy(net.grad)
+    torch.testing.assert_close(fast, hessian @ v, rtol=1e-4, atol=1e-6)
+
+
+def _span(module, param):
+    """Where ``param`` sits in ``parameters_to_vector(module.parameters())``."""
+    start = 0
+    for p in module.parameters():
+        if p is param:
+            return start, start + p.numel()
+        start += p.numel()
+    raise KeyError(param)
+
+
+@pytest.mark.parametrize("index", [0, 1], ids=["gaussian", "categorical"])
+@pytest.mark.parametrize("max_kl", [1e-3, 0.01, 0.1])
+@pytest.mark.parametrize("damping", [1.0, 1e-5])
+def test_fast_trpo_step_is_the_autograd_step(index, max_kl, damping):
+    """Against autograd's step in float64: the same line-search outcome and step.
+
+    Ten CG iterations amplify float32 rounding by the conditioning of the
+    damped Fisher matrix. Well conditioned (damping 1) the fast step equals the
+    float64 one to 1e-5; with garage's damping of 1e-5, float32 steps
+    (autograd's too) are a few per cent off it here, still pointing the same way.
+    """
+    policy = policies()[index]
+    obs, act, adv = batch(policy, n=256)
+    start = parameters_to_vector(policy.parameters()).detach().double()
+    float64 = copy.deepcopy(policy).double()
+    s = trpo.TRPOSettings(max_kl=max_kl, cg_damping=damping)
+    stats = trpo.trpo_step(policy, obs, act, adv, s)
+    act64 = act.double() if act.is_floating_point() else act
+    expected = trpo.trpo_step(float64, obs.double(), act64, adv.double(), s)  # autograd
+    assert stats.accepted and expected.accepted
+    assert stats.backtracks == expected.backtracks
+    assert stats.kl <= max_kl
+    step = parameters_to_vector(policy.parameters()).detach().double() - start
+    step64 = parameters_to_vector(float64.parameters()).detach() - start
+    if damping == 1.0:
+        torch.testing.assert_close(step, step64, rtol=1e-5, atol=1e-5 * step64.abs().max())
+        assert stats.kl == pytest.approx(expected.kl, rel=1e-4)
+        assert stats.surrogate_after == pytest.approx(expected.surrogate_after, rel=1e-4)
+    else:
+        assert torch.nn.functional.cosine_similarity(step, step64, dim=0) > 0.999
+        assert (step - step64).norm() < 0.1 * step64.norm()
+        assert stats.kl == pytest.approx(expected.kl, rel=0.1)
+
+
 # --------------------------------------------------------------------------- several steps
 def test_trajectories_of_every_fit_stay_together():
     """Default settings, many steps: the fast and autograd runs agree within
@@ -338,6 +416,9 @@ def test_unknown_modules_and_optimizers_take_the_autograd_path():
     s = ppo.PPOSettings()
     b = ppo._ppo_step_autograd(twin, opt_b, obs, act, adv, s, torch.Generator().manual_seed(0))
     assert a == b
+    assert trpo.trpo_step(user, obs, act, adv) == trpo._trpo_step_autograd(
+        twin, obs, act, adv, trpo.TRPOSettings()
+    )
     assert_same_parameters(user, twin, {"rtol": 0, "atol": 0})
 
     value_fn = ValueFunction(3, (8,))
