@@ -168,14 +168,9 @@ def train(
     observation, e.g. the dense ``CartPole-v1`` of chapter 4; the paper's
     experiments go through :func:`surprise_lib.teaching.run` instead.
 
-    Args:
-        env_id: a registered gymnasium id.
-        algorithm: "trpo" or "ppo".
-        epochs: policy updates.
-        batch_size: env steps per update, split over ``num_envs`` copies.
-        seed: every random stream (see :mod:`surprise_lib.seeding`).
-        env_kwargs: keyword arguments for the environment.
-        settings: the learner's :class:`LearnerSettings`.
+    ``epochs`` updates of ``batch_size`` env steps each, split over
+    ``num_envs`` copies; ``seed`` roots every random stream
+    (:mod:`surprise_lib.seeding`); ``env_kwargs`` go to the environment.
 
     Returns the learner and a table with one row per epoch: ``epoch``,
     ``env_steps``, ``wall_time_s``, ``mean_return`` (episodes that ended in

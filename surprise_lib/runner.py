@@ -27,13 +27,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from surprise_lib import results
+from surprise_lib import backends, results
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.sweeps import RunSpec, estimate_seconds
 
 __all__ = ["Outcome", "RunOptions", "execute", "run_all"]
 
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 CHECKPOINT = "checkpoint.pt"
 
 
@@ -296,69 +295,6 @@ def execute(spec: RunSpec, out: str | os.PathLike, options: RunOptions | None = 
 
 
 # ---------------------------------------------------------------------- many runs
-def _pinned_threads() -> contextlib.AbstractContextManager:
-    """One torch and one BLAS thread in every worker: set before they import numpy."""
-
-    @contextlib.contextmanager
-    def pinned():
-        saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
-        for k in THREAD_VARIABLES:
-            os.environ[k] = "1"
-        try:
-            yield
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-
-    return pinned()
-
-
-def _local(specs, out, options, workers) -> Iterator[Outcome]:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    with _pinned_threads():
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
-    with pool:
-        futures = {pool.submit(execute, spec, out, options): spec for spec in specs}
-        for future in as_completed(futures):
-            try:
-                yield future.result()
-            except Exception as err:  # the worker process itself died
-                yield Outcome(str(futures[future].path), "failed", f"worker died: {err!r}")
-
-
-def _ray(specs, out, options, workers, address) -> Iterator[Outcome]:
-    import ray
-
-    env = {k: "1" for k in THREAD_VARIABLES}
-    if address:
-        ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
-    else:
-        ray.init(
-            num_cpus=workers,
-            runtime_env={"env_vars": env},
-            log_to_driver=False,
-            include_dashboard=False,
-        )
-    try:
-        task = ray.remote(num_cpus=1)(execute)
-        pending = {task.remote(spec, str(out), options): spec for spec in specs}
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            spec = pending.pop(ready[0])
-            try:
-                outcome = ray.get(ready[0])
-            except Exception as err:
-                outcome = Outcome(str(spec.path), "failed", f"Ray task failed: {err!r}")
-            yield outcome
-    finally:
-        ray.shutdown()
-
-
 def run_all(
     specs: list[RunSpec],
     out: str | os.PathLike,
@@ -383,9 +319,9 @@ def run_all(
     options = options or RunOptions()
     specs = sorted(_unique(specs), key=lambda s: -estimate_seconds(s.config))
     if backend == "ray":
-        outcomes = _ray(specs, out, options, workers, address)
+        outcomes = backends.ray_tasks(specs, out, options, workers, address)
     elif backend == "local" and workers > 1:
-        outcomes = _local(specs, out, options, workers)
+        outcomes = backends.process_pool(specs, out, options, workers)
     elif backend == "local":
         outcomes = (execute(spec, out, options) for spec in specs)
     else:

@@ -130,71 +130,84 @@ def _describe(tp: Any) -> str:
 
 def _conform(name: str, tp: Any, value: Any) -> Any:
     """``value`` checked against the annotation ``tp`` (and normalised)."""
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    origin = typing.get_origin(tp)
     bad = ValueError(f"{name} must be {_describe(tp)}, got {value!r}")
     if origin in (Union, types.UnionType):
-        if value is None:
-            if type(None) in args:
-                return None
-            raise bad
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _conform(name, arg, value)
-            except ValueError:
-                pass
-        raise bad
+        return _conform_union(name, tp, value, bad)
     if origin is Literal:
-        if value in args and not isinstance(value, bool):
+        if value in typing.get_args(tp) and not isinstance(value, bool):
             return value
-        raise ValueError(f"{name} must be one of {', '.join(map(str, args))}; got {value!r}")
-    if tp is Any:
-        return value
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        raise bad
-    if tp is int:
-        if checks.is_integer(value):
-            return int(value)
-        raise bad
-    if tp is float:
-        if checks.is_integer(value) or (
-            isinstance(value, float) and not isinstance(value, bool) and math.isfinite(value)
-        ):
-            return float(value)
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        raise bad
+        choices = ", ".join(map(str, typing.get_args(tp)))
+        raise ValueError(f"{name} must be one of {choices}; got {value!r}")
     if origin is tuple:
-        if isinstance(value, str | bytes) or not isinstance(value, tuple | list):
-            raise bad
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_conform(f"{name}[{i}]", args[0], v) for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise bad
-        return tuple(
-            _conform(f"{name}[{i}]", a, v) for i, (a, v) in enumerate(zip(args, value, strict=True))
-        )
+        return _conform_tuple(name, tp, value, bad)
     if origin in (dict, Mapping):
         if not isinstance(value, Mapping):
             raise bad
-        key_tp, value_tp = args
+        key_tp, value_tp = typing.get_args(tp)
         return {
             _conform(f"{name} key", key_tp, k): _conform(f"{name}[{k!r}]", value_tp, v)
             for k, v in value.items()
         }
     if isinstance(tp, type) and issubclass(tp, Settings):
-        if isinstance(value, tp):
-            return value
-        if isinstance(value, Mapping):
-            try:
-                return tp.from_dict(value)
-            except ValueError as err:
-                raise ValueError(f"{name}: {err}") from None
+        return _conform_settings(name, tp, value, bad)
+    return _conform_scalar(name, tp, value, bad)
+
+
+def _conform_union(name: str, tp: Any, value: Any, bad: ValueError) -> Any:
+    args = typing.get_args(tp)
+    if value is None:
+        if type(None) in args:
+            return None
+        raise bad
+    for arg in args:
+        if arg is type(None):
+            continue
+        try:
+            return _conform(name, arg, value)
+        except ValueError:
+            pass
+    raise bad
+
+
+def _conform_tuple(name: str, tp: Any, value: Any, bad: ValueError) -> tuple:
+    args = typing.get_args(tp)
+    if isinstance(value, str | bytes) or not isinstance(value, tuple | list):
+        raise bad
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_conform(f"{name}[{i}]", args[0], v) for i, v in enumerate(value))
+    if len(value) != len(args):
+        raise bad
+    pairs = enumerate(zip(args, value, strict=True))
+    return tuple(_conform(f"{name}[{i}]", a, v) for i, (a, v) in pairs)
+
+
+def _conform_settings(name: str, tp: type, value: Any, bad: ValueError) -> Any:
+    if isinstance(value, tp):
+        return value
+    if isinstance(value, Mapping):
+        try:
+            return tp.from_dict(value)
+        except ValueError as err:
+            raise ValueError(f"{name}: {err}") from None
+    raise bad
+
+
+def _conform_scalar(name: str, tp: Any, value: Any, bad: ValueError) -> Any:
+    if tp is Any:
+        return value
+    if tp is bool and isinstance(value, bool):
+        return value
+    if tp is int and checks.is_integer(value):
+        return int(value)
+    if tp is float:
+        finite = isinstance(value, float) and math.isfinite(value)
+        if checks.is_integer(value) or finite:
+            return float(value)
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if tp is str and isinstance(value, str):
+        return value
+    if tp in (bool, int, str):
         raise bad
     raise TypeError(f"{name}: unsupported settings type {tp!r}")
 
