@@ -90,9 +90,9 @@ def mlp_layers(net: nn.Module) -> list[Layer] | None:
 
 
 def adam_compatible(optimizer: Any, params: Sequence[torch.Tensor]) -> bool:
-    """Whether ``optimizer`` is a plain ``torch.optim.Adam`` (no weight decay,
-    amsgrad, ...) over exactly ``params``, float32 on the CPU, whose state
-    :class:`FlatMLP` can mirror (none yet, or one step count for all)."""
+    """Whether ``optimizer`` is a plain ``torch.optim.Adam`` (no weight decay, amsgrad,
+    ...) over exactly ``params``, float32 on the CPU under a float32 default dtype (so
+    step counters are float32 too), with no state yet or one step count for all."""
     if type(optimizer) is not torch.optim.Adam or len(optimizer.param_groups) != 1:
         return False
     group = optimizer.param_groups[0]
@@ -100,16 +100,14 @@ def adam_compatible(optimizer: Any, params: Sequence[torch.Tensor]) -> bool:
     numbers = all(type(x) in (float, int) for x in (group["lr"], *group["betas"], group["eps"]))
     if not (same and numbers and not any(group.get(k) for k in _PLAIN_ADAM)):
         return False
-    # (A float32 default dtype keeps torch's step counters float32 too.)
-    if torch.get_default_dtype() != torch.float32 or any(
-        p.dtype != torch.float32 or p.device.type != "cpu" for p in params
-    ):
+    floats = all(p.dtype == torch.float32 and p.device.type == "cpu" for p in params)
+    if not floats or torch.get_default_dtype() != torch.float32:
         return False
-    states = [optimizer.state.get(p) for p in params]
-    keys = {"step", "exp_avg", "exp_avg_sq"}
-    return not any(states) or (
-        all(s and set(s) == keys for s in states) and len({float(s["step"]) for s in states}) == 1
-    )
+    states, keys = [optimizer.state.get(p) for p in params], {"step", "exp_avg", "exp_avg_sq"}
+    if not any(states):
+        return True
+    complete = all(s and set(s) == keys for s in states)
+    return complete and len({float(s["step"]) for s in states}) == 1
 
 
 #: One layer's buffers, first n rows: activations h, f'(a), backward deltas and
@@ -208,7 +206,10 @@ class FlatMLP:
     def backward(self, d_out: np.ndarray) -> None:
         """Gradient of the layers' parameters into ``grad`` given dL/d output (n, out)
         at the last forward pass (``extra_grads`` are the caller's)."""
-        rows, delta = self._rows(self._n), torch.from_numpy(d_out)
+        rows = self._rows(self._n)
+        if self.activations[-1]:  # an activation after the last layer too
+            d_out = d_out * rows[-1].fprime
+        delta = torch.from_numpy(d_out)
         for k in range(len(rows) - 1, -1, -1):
             torch.mm(delta.t(), rows[k - 1].h_t if k else self._x, out=self._gW[k])
             torch.sum(delta, 0, out=self._gb[k])

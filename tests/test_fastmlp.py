@@ -95,6 +95,21 @@ def test_value_fit_step_equals_autograd_and_adam(fused):
     assert_same_optimizer_state(fast_opt, slow_opt, STEP)
 
 
+def test_a_network_ending_in_an_activation():
+    """A value network with a tanh after its last layer (not this library's,
+    but a Sequential the fast path accepts) gets the same gradient."""
+    torch.manual_seed(0)
+    value_fn, obs, returns = ValueFunction(3, (16,)), torch.randn(40, 3), torch.rand(40)
+    value_fn.net.append(torch.nn.Tanh())
+    ref = reference_grads(
+        value_fn, lambda m: torch.nn.functional.mse_loss(m(obs.double()), returns.double())
+    )
+    one_step = learning.ValueSettings(epochs=1, minibatch_size=40)
+    learning.fit_value_function(value_fn, adam(value_fn), obs, returns, one_step)
+    for p, q in zip(value_fn.parameters(), ref.parameters(), strict=True):
+        torch.testing.assert_close(p.grad, q.grad.float(), **GRAD)
+
+
 @pytest.mark.parametrize("index", [0, 1], ids=["gaussian", "categorical"])
 def test_behaviour_cloning_step_equals_autograd_and_adam(index):
     policy = policies()[index]
