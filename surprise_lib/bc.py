@@ -32,6 +32,8 @@ class CloneSettings(Settings):
     """minibatches per pass over the demonstrations (a count, not a size); 16"""
     epochs: int = setting(1, checks.integer)
     """passes over each Teacher batch; 1 (typical 1-10)"""
+    fast: bool = False
+    """explicit-gradient steps of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 def imitation_loss(policy: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
@@ -64,7 +66,7 @@ def behaviour_clone(
     if act.shape[0] != n:
         raise ValueError(f"obs has {n} rows but act has {act.shape[0]}")
     size = max(1, math.ceil(n / s.minibatches_per_epoch))
-    net = fastmlp.network(policy, min(size, n), optimizer, (obs, act))
+    net = fastmlp.network(policy, min(size, n), optimizer, (obs, act)) if s.fast else None
     head = fastmlp.policy_head(policy, net, act) if net is not None else None
     if head is None:
         return _behaviour_clone_autograd(policy, optimizer, obs, act, s, size, generator)

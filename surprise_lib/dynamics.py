@@ -129,6 +129,8 @@ class DynamicsSettings(Settings):
     """the replay keeps this many most recent transitions; 100,000"""
     fresh_optimizer: bool = False
     """start every fit with a new Adam, as the authors' code does (default: one Adam kept)"""
+    fast: bool = False
+    """explicit-gradient steps of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 #: The authors' regressor (raw next state, log-variance in [-2, 2]); the default.
@@ -304,7 +306,7 @@ class GaussianDynamics(nn.Module):
             self.optimizer = self._new_optimizer()
 
         with _flush_denormals():
-            net = self._flat_net()
+            net = self._flat_net() if self.settings.fast else None
             if net is None:
                 return self._steps_autograd(n_steps)
             with net:

@@ -82,6 +82,8 @@ class ValueSettings(Settings):
     """passes over the batch per value fit; 10 (typical 1 to 20)"""
     minibatch_size: int = setting(64, checks.integer)
     """rows per Adam step of the value fit; 64 (typical 32 to 1024)"""
+    fast: bool = False
+    """explicit-gradient steps of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 def fit_value_function(
@@ -95,14 +97,14 @@ def fit_value_function(
     """Regress ``value_fn(obs)`` (N,) on ``returns`` (N,) by minibatch Adam;
     returns the last epoch's mean squared error.
 
-    A :class:`~surprise_lib.policies.ValueFunction` trained by
-    ``torch.optim.Adam`` takes its steps in :mod:`surprise_lib.fastmlp`
+    With ``settings.fast``, a :class:`~surprise_lib.policies.ValueFunction`
+    trained by ``torch.optim.Adam`` takes its steps in :mod:`surprise_lib.fastmlp`
     (the same mathematics without autograd's per-step overhead); any other
     module or optimizer goes through autograd.
     """
     settings = settings or ValueSettings()
     rows = min(settings.minibatch_size, obs.shape[0])
-    net = fastmlp.network(value_fn, rows, optimizer, (obs, returns))
+    net = fastmlp.network(value_fn, rows, optimizer, (obs, returns)) if settings.fast else None
     if net is None:
         return _fit_value_function_autograd(value_fn, optimizer, obs, returns, settings, generator)
     last_epoch = 0.0

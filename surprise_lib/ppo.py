@@ -34,6 +34,8 @@ class PPOSettings(Settings):
     """passes over the batch per update; 10 (typical 3-20)"""
     minibatch_size: int = setting(64, checks.integer)
     """rows per Adam step; 64 (typical 32 to 4096)"""
+    fast: bool = False
+    """explicit-gradient steps of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 def ppo_step(
@@ -53,12 +55,15 @@ def ppo_step(
             the optimiser's learning rate is set where it is built.
         generator: draws the minibatch order.
 
-    This library's policies trained by ``torch.optim.Adam`` take their steps in
+    With ``settings.fast``, this library's policies trained by ``torch.optim.Adam``
+    take their steps in
     :mod:`surprise_lib.fastmlp` (the same mathematics without autograd's
     per-step overhead); any other module or optimizer goes through autograd.
     """
     s = settings or PPOSettings()
-    net = fastmlp.network(policy, obs.shape[0], optimizer, (obs, act, advantages))
+    net = (
+        fastmlp.network(policy, obs.shape[0], optimizer, (obs, act, advantages)) if s.fast else None
+    )
     head = fastmlp.policy_head(policy, net, act) if net is not None else None
     if head is None:
         return _ppo_step_autograd(policy, optimizer, obs, act, advantages, s, generator)

@@ -45,6 +45,8 @@ class TRPOSettings(Settings):
     """line-search shrink factor per backtrack; 0.8 (typical 0.5-0.9)"""
     max_backtracks: int = setting(15, checks.integer)
     """line-search steps before the update is rejected; 15 (typical 10-20)"""
+    fast: bool = False
+    """analytic Fisher products of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 def conjugate_gradient(
@@ -116,12 +118,13 @@ def trpo_step(
     The update is rejected (parameters restored) if no step in the line
     search both improves the surrogate and satisfies the KL bound.
 
-    This library's float32 policies take the step in :mod:`surprise_lib.fastmlp`
+    With ``settings.fast``, this library's float32 policies take the step in
+    :mod:`surprise_lib.fastmlp`
     (explicit forward, Jacobian-vector and backward passes; the same mathematics
     as the autograd version below, which any other policy takes).
     """
     s = settings or TRPOSettings()
-    net = fastmlp.network(policy, obs.shape[0], None, (obs, act, advantages))
+    net = fastmlp.network(policy, obs.shape[0], None, (obs, act, advantages)) if s.fast else None
     head = fastmlp.policy_head(policy, net, act) if net is not None else None
     if head is None:
         return _trpo_step_autograd(policy, obs, act, advantages, s)

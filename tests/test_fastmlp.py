@@ -19,7 +19,13 @@ from torch.distributions import kl_divergence
 from torch.nn.utils import parameters_to_vector
 
 from surprise_lib import bc, fastmlp, learning, ppo, trpo
-from surprise_lib.dynamics import AUTHORS_MODEL, BOOK_MODEL, GaussianDynamics, gaussian_nll
+from surprise_lib.dynamics import (
+    AUTHORS_MODEL,
+    BOOK_MODEL,
+    DynamicsSettings,
+    GaussianDynamics,
+    gaussian_nll,
+)
 from surprise_lib.dynamics import soft_clamp as torch_soft_clamp
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
 
@@ -79,7 +85,7 @@ def test_value_fit_step_equals_autograd_and_adam(fused):
     torch.manual_seed(0)
     value_fn, obs, returns = ValueFunction(3, (32, 16)), torch.randn(80, 3), 3 * torch.randn(80)
     slow = copy.deepcopy(value_fn)
-    one_step = learning.ValueSettings(epochs=1, minibatch_size=80)
+    one_step = learning.ValueSettings(fast=True, epochs=1, minibatch_size=80)
     fast_opt, slow_opt = adam(value_fn, fused=fused), adam(slow, fused=fused)
     loss = learning.fit_value_function(value_fn, fast_opt, obs, returns, one_step)
 
@@ -104,7 +110,7 @@ def test_a_network_ending_in_an_activation():
     ref = reference_grads(
         value_fn, lambda m: torch.nn.functional.mse_loss(m(obs.double()), returns.double())
     )
-    one_step = learning.ValueSettings(epochs=1, minibatch_size=40)
+    one_step = learning.ValueSettings(fast=True, epochs=1, minibatch_size=40)
     learning.fit_value_function(value_fn, adam(value_fn), obs, returns, one_step)
     for p, q in zip(value_fn.parameters(), ref.parameters(), strict=True):
         torch.testing.assert_close(p.grad, q.grad.float(), **GRAD)
@@ -115,7 +121,7 @@ def test_behaviour_cloning_step_equals_autograd_and_adam(index):
     policy = policies()[index]
     obs, act, _ = batch(policy)
     slow = copy.deepcopy(policy)
-    s = bc.CloneSettings(minibatches_per_epoch=1)
+    s = bc.CloneSettings(fast=True, minibatches_per_epoch=1)
     fast_opt, slow_opt = adam(policy, fused=True), adam(slow, fused=True)
     losses = bc.behaviour_clone(policy, fast_opt, obs, act, s)
     ref = reference_grads(slow, lambda m: bc.imitation_loss(m, obs.double(), act.double()))
@@ -168,7 +174,7 @@ def test_ppo_step_equals_autograd_and_adam(index):
     policy = policies()[index]
     obs, act, adv = batch(policy)
     slow = copy.deepcopy(policy)
-    s = ppo.PPOSettings(epochs=1, minibatch_size=len(obs))
+    s = ppo.PPOSettings(fast=True, epochs=1, minibatch_size=len(obs))
     fast_opt, slow_opt = adam(policy, fused=True), adam(slow, fused=True)
     objective = ppo.ppo_step(policy, fast_opt, obs, act, adv, s)
     expected = ppo._ppo_step_autograd(slow, slow_opt, obs, act, adv, s, None)
@@ -211,7 +217,12 @@ def test_clipped_surrogate_and_dynamics_nll_in_float64():
 def model_pair(settings, hidden=(32, 32, 32), obs_dim=3, act_dim=2, discrete=False):
     fast, slow = (
         GaussianDynamics(
-            obs_dim, act_dim, hidden, settings=settings, seed=0, discrete_actions=discrete
+            obs_dim,
+            act_dim,
+            hidden,
+            settings=replace(settings, fast=True),
+            seed=0,
+            discrete_actions=discrete,
         )
         for _ in range(2)
     )
@@ -334,7 +345,7 @@ def test_fast_trpo_step_is_the_autograd_step(index, max_kl, damping):
     obs, act, adv = batch(policy, n=256)
     start = parameters_to_vector(policy.parameters()).detach().double()
     float64 = copy.deepcopy(policy).double()
-    s = trpo.TRPOSettings(max_kl=max_kl, cg_damping=damping)
+    s = trpo.TRPOSettings(fast=True, max_kl=max_kl, cg_damping=damping)
     stats = trpo.trpo_step(policy, obs, act, adv, s)
     act64 = act.double() if act.is_floating_point() else act
     expected = trpo.trpo_step(float64, obs.double(), act64, adv.double(), s)  # autograd
@@ -365,9 +376,18 @@ def test_trajectories_of_every_fit_stay_together():
     fast_opt, slow_opt = adam(value_fn, 2.5e-4, fused=True), adam(slow_value, 2.5e-4, fused=True)
     gens = [torch.Generator().manual_seed(3) for _ in range(2)]
     for _ in range(2):
-        a = learning.fit_value_function(value_fn, fast_opt, obs, returns, None, gens[0])
+        a = learning.fit_value_function(
+            value_fn, fast_opt, obs, returns, learning.ValueSettings(fast=True), gens[0]
+        )
         b = learning._fit_value_function_autograd(
-            slow_value, slow_opt, obs, returns, learning.ValueSettings(), gens[1]
+            slow_value,
+            slow_opt,
+            obs,
+            returns,
+            learning.ValueSettings(
+                fast=True,
+            ),
+            gens[1],
         )
         assert a == pytest.approx(b, rel=1e-4)
     assert_same_parameters(value_fn, slow_value, loose)
@@ -378,10 +398,20 @@ def test_trajectories_of_every_fit_stay_together():
         slow = copy.deepcopy(policy)
         fast_opt, slow_opt = adam(policy, fused=True), adam(slow, fused=True)
         gens = [torch.Generator().manual_seed(4) for _ in range(2)]
-        a = ppo.ppo_step(policy, fast_opt, obs, act, adv, None, gens[0])
-        b = ppo._ppo_step_autograd(slow, slow_opt, obs, act, adv, ppo.PPOSettings(), gens[1])
+        a = ppo.ppo_step(policy, fast_opt, obs, act, adv, ppo.PPOSettings(fast=True), gens[0])
+        b = ppo._ppo_step_autograd(
+            slow,
+            slow_opt,
+            obs,
+            act,
+            adv,
+            ppo.PPOSettings(
+                fast=True,
+            ),
+            gens[1],
+        )
         assert a == pytest.approx(b, rel=1e-3, abs=1e-6)
-        s = bc.CloneSettings(epochs=5)
+        s = bc.CloneSettings(fast=True, epochs=5)
         a = bc.behaviour_clone(policy, fast_opt, obs, act, s, gens[0])
         b = bc._behaviour_clone_autograd(slow, slow_opt, obs, act, s, 32, gens[1])
         np.testing.assert_allclose(a, b, rtol=1e-4)
@@ -422,17 +452,39 @@ def test_unknown_modules_and_optimizers_take_the_autograd_path():
     assert fastmlp.network(user, len(obs), None, (obs, act)) is None
     twin = copy.deepcopy(user)
     opt_a, opt_b = adam(user), adam(twin)
-    a = bc.behaviour_clone(user, opt_a, obs, act, None, torch.Generator().manual_seed(0))
+    a = bc.behaviour_clone(
+        user, opt_a, obs, act, bc.CloneSettings(fast=True), torch.Generator().manual_seed(0)
+    )
     b = bc._behaviour_clone_autograd(
-        twin, opt_b, obs, act, bc.CloneSettings(), 6, torch.Generator().manual_seed(0)
+        twin,
+        opt_b,
+        obs,
+        act,
+        bc.CloneSettings(
+            fast=True,
+        ),
+        6,
+        torch.Generator().manual_seed(0),
     )
     assert a == b
-    a = ppo.ppo_step(user, opt_a, obs, act, adv, None, torch.Generator().manual_seed(0))
-    s = ppo.PPOSettings()
+    a = ppo.ppo_step(
+        user, opt_a, obs, act, adv, ppo.PPOSettings(fast=True), torch.Generator().manual_seed(0)
+    )
+    s = ppo.PPOSettings(
+        fast=True,
+    )
     b = ppo._ppo_step_autograd(twin, opt_b, obs, act, adv, s, torch.Generator().manual_seed(0))
     assert a == b
-    assert trpo.trpo_step(user, obs, act, adv) == trpo._trpo_step_autograd(
-        twin, obs, act, adv, trpo.TRPOSettings()
+    assert trpo.trpo_step(
+        user, obs, act, adv, trpo.TRPOSettings(fast=True)
+    ) == trpo._trpo_step_autograd(
+        twin,
+        obs,
+        act,
+        adv,
+        trpo.TRPOSettings(
+            fast=True,
+        ),
     )
     assert_same_parameters(user, twin, {"rtol": 0, "atol": 0})
 
@@ -445,7 +497,7 @@ def test_unknown_modules_and_optimizers_take_the_autograd_path():
         a_fn, b_fn = copy.deepcopy(value_fn), copy.deepcopy(value_fn)
         opt = make(a_fn)
         assert fastmlp.network(a_fn, 8, opt, (obs, adv)) is None
-        s = learning.ValueSettings(epochs=2)
+        s = learning.ValueSettings(fast=True, epochs=2)
         a = learning.fit_value_function(a_fn, opt, obs, adv, s, torch.Generator().manual_seed(0))
         gen = torch.Generator().manual_seed(0)
         b = learning._fit_value_function_autograd(b_fn, make(b_fn), obs, adv, s, gen)
@@ -458,9 +510,35 @@ def test_a_dynamics_subclass_takes_the_autograd_path():
     class Custom(GaussianDynamics):
         pass
 
-    custom = Custom(3, 2, (16,), seed=0)
+    custom = Custom(3, 2, (16,), settings=DynamicsSettings(fast=True), seed=0)
     plain = GaussianDynamics(3, 2, (16,), seed=0)
     plain._flat_net = lambda: None
     assert custom._flat_net() is None
     data = transitions(100)
     assert custom.fit(*data) == plain.fit(*data)
+
+
+def test_the_fast_switch_chooses_the_path(monkeypatch):
+    """fast=True routes every fit through FlatMLP; the default (False) never does."""
+    entered = []
+    original = fastmlp.FlatMLP.__enter__
+
+    def counting(self):
+        entered.append(1)
+        return original(self)
+
+    monkeypatch.setattr(fastmlp.FlatMLP, "__enter__", counting)
+    torch.manual_seed(0)
+    obs, returns = torch.randn(200, 2), torch.randn(200)
+    value_fn = ValueFunction(2)
+    opt = adam(value_fn, 2.5e-4, fused=True)
+    learning.fit_value_function(value_fn, opt, obs, returns, learning.ValueSettings(epochs=1))
+    model = GaussianDynamics(3, 2, (16,), seed=0)
+    model.fit(*transitions(50))
+    assert entered == []
+    learning.fit_value_function(
+        value_fn, opt, obs, returns, learning.ValueSettings(epochs=1, fast=True)
+    )
+    fast_model = GaussianDynamics(3, 2, (16,), settings=DynamicsSettings(fast=True), seed=0)
+    fast_model.fit(*transitions(50))
+    assert len(entered) == 2
