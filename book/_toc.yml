@@ -13,6 +13,7 @@ parts:
       - file: notebooks/05_exploring_by_surprise
       - file: notebooks/06_behaviour_cloning
       - file: notebooks/07_balancing_teacher
+      - file: notebooks/08_identical_agents
       - file: notebooks/09_heterogeneous_students
       - file: notebooks/10_what_the_teacher_shows
       # Each further chapter is one line here, in the order of the chapter plan

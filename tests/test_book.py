@@ -36,6 +36,7 @@ HEADINGS = {
     "notebooks/05_exploring_by_surprise": "Exploring by surprise",
     "notebooks/06_behaviour_cloning": "Behaviour cloning",
     "notebooks/07_balancing_teacher": "The balancing Teacher",
+    "notebooks/08_identical_agents": "Identical Teacher and Student",
     "notebooks/09_heterogeneous_students": "Heterogeneous Students",
     "notebooks/10_what_the_teacher_shows": "What the Teacher shows",
 }
