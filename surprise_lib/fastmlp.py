@@ -6,8 +6,8 @@ arithmetic in framework overhead. :class:`FlatMLP` takes the step by hand: for
 one fit it copies a module's weights and Adam moments into flat float32
 vectors, runs every minibatch on preallocated buffers (matrix products through
 torch, which obeys ``torch.set_num_threads``; elementwise work through numpy
-views of the same memory) and writes weights, gradient and Adam's state back
-at the end. The networks stay torch modules; other module types take autograd.
+views of the same memory) and writes weights, gradient and Adam's state back at
+the end. The networks stay torch modules; learners with ``fast=True`` come here.
 
 The mathematics. An MLP with layers l = 1..L reads h_0 = x (N rows) and computes
 
