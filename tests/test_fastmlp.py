@@ -542,3 +542,44 @@ def test_the_fast_switch_chooses_the_path(monkeypatch):
     fast_model = GaussianDynamics(3, 2, (16,), settings=DynamicsSettings(fast=True), seed=0)
     fast_model.fit(*transitions(50))
     assert len(entered) == 2
+
+
+@pytest.mark.parametrize("method", ["ours", "ppo"])
+def test_fast_checkpoint_round_trip_is_bit_identical(method):
+    """With every fast path on, four epochs straight equal two, a state_dict round
+    trip (the optimizers' state as FlatMLP wrote it back) and two more."""
+    import io
+
+    import pandas as pd
+
+    from surprise_lib.agent import LearnerSettings
+    from surprise_lib.teaching import TeachingConfig, TeachingLoop
+
+    teacher = LearnerSettings(
+        value=learning.ValueSettings(fast=True),
+        trpo=trpo.TRPOSettings(fast=True),
+        ppo=ppo.PPOSettings(fast=True),
+    )
+    cfg = TeachingConfig(
+        experiment="mountaincar-power", method=method, epochs=4, batch_size=200, kl_samples=1,
+        teacher=teacher, student=bc.CloneSettings(fast=True),
+        dynamics=DynamicsSettings(fast=True),
+    )  # fmt: skip
+    # One loop at a time: the Monte-Carlo KL draws from torch's global generator.
+    straight = TeachingLoop(cfg)
+    for _ in range(4):
+        straight.epoch()
+    first = TeachingLoop(cfg)
+    for _ in range(2):
+        first.epoch()
+    buffer = io.BytesIO()
+    torch.save(first.state_dict(), buffer)
+    buffer.seek(0)
+    resumed = TeachingLoop(cfg)
+    resumed.load_state_dict(torch.load(buffer, weights_only=True))
+    for _ in range(2):
+        resumed.epoch()
+    pd.testing.assert_frame_equal(
+        straight.history().drop(columns="wall_time_s"),
+        resumed.history().drop(columns="wall_time_s"),
+    )
