@@ -17,7 +17,10 @@ also reports the share of (a)'s wall time spent inside MuJoCo's step. With
 ``--memory`` it also runs each task long enough to fill the dynamics replay
 and reports the peak resident memory of that process.
 
-Run: ``.venv/bin/python benchmarks/throughput.py [--epochs N] [--memory]``.
+``--fast`` runs (a) and (b) with the explicit-gradient path of
+:mod:`surprise_lib.fastmlp` switched on everywhere (``fast=True``).
+
+Run: ``.venv/bin/python benchmarks/throughput.py [--epochs N] [--memory] [--fast]``.
 """
 
 from __future__ import annotations
@@ -38,12 +41,24 @@ import torch
 import surprise_lib  # noqa: F401
 from surprise_lib import rollout
 from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
+from surprise_lib.settings import nest
 from surprise_lib.teaching import TeachingConfig, run
 
 TASKS = {"mountaincar": MOUNTAINCAR, "cartpole": CARTPOLE, "halfcheetah": HALFCHEETAH}
 
 
-def ours(task: str, method: str, epochs: int) -> tuple[float, float]:
+FAST = {
+    "teacher.trpo.fast": True, "teacher.ppo.fast": True, "teacher.value.fast": True,
+    "student.fast": True, "dynamics.fast": True,
+}  # fmt: skip
+
+
+def config(task: str, method: str, epochs: int, fast: bool) -> TeachingConfig:
+    changes = {"experiment": task, "method": method, "epochs": epochs, **(FAST if fast else {})}
+    return TeachingConfig.from_dict(nest(changes))
+
+
+def ours(task: str, method: str, epochs: int, fast: bool = False) -> tuple[float, float]:
     """Steps per second of ``run`` (after one warm-up epoch) and MuJoCo's share."""
     env_time = [0.0]
     original_step = rollout.Sampler.collect
@@ -66,9 +81,7 @@ def ours(task: str, method: str, epochs: int) -> tuple[float, float]:
 
     rollout.Sampler.collect = timed_collect
     try:
-        history = run(
-            TeachingConfig(experiment=task, method=method, epochs=epochs + 1), progress=False
-        )
+        history = run(config(task, method, epochs + 1, fast), progress=False)
     finally:
         rollout.Sampler.collect = original_step
     steps = history.teacher_env_steps.iloc[-1] - history.teacher_env_steps.iloc[0]
@@ -142,6 +155,9 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=8, help="timed epochs per measurement")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--memory", action="store_true", help="also measure peak memory")
+    parser.add_argument(
+        "--fast", action="store_true", help="our runs with the fastmlp path (fast=True everywhere)"
+    )
     parser.add_argument("--json", help="write the results to this file")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -151,8 +167,8 @@ def main() -> None:
     results = {}
     for task in args.tasks:
         epochs = max(2, args.epochs // 4) if task == "halfcheetah" else args.epochs
-        a, mujoco_share = ours(task, "trpo", epochs)
-        b, _ = ours(task, "ours", epochs)
+        a, mujoco_share = ours(task, "trpo", epochs, args.fast)
+        b, _ = ours(task, "ours", epochs, args.fast)
         c = sb3(task, epochs)
         d_single, d_batched = raw(task, 20_000)
         results[task] = dict(a=a, b=b, c=c, d_single=d_single, d_batched=d_batched,
