@@ -52,7 +52,9 @@ class Traffic:
         )
 
 
-@pytest.fixture(scope="session")
+# Module scope: Playwright's sync API cannot start a second instance while one
+# is running, and the JupyterLab test starts its own after this module.
+@pytest.fixture(scope="module")
 def browser() -> Iterator[object]:
     if not CHROMIUM.exists():
         if os.environ.get("CI"):
