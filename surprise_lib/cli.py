@@ -59,6 +59,8 @@ class SweepCommand:
     """results folder"""
     seeds: tuple[int, ...] | None = None
     """replace the sweep's seeds"""
+    experiments: tuple[str, ...] | None = None
+    """run only these experiments of the sweep (e.g. cartpole)"""
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
     """parallel runs (local processes or Ray CPUs); default: the number of cores"""
     backend: Literal["local", "ray"] = "local"
@@ -146,6 +148,14 @@ def _sweep(cmd: SweepCommand) -> int:
 
     sweep = load_sweep(cmd.sweep)
     specs = sweep.runs(cmd.seeds)
+    if cmd.experiments is not None:
+        unknown = sorted(set(cmd.experiments) - set(sweep.experiments))
+        if unknown:
+            raise ValueError(
+                f"--experiments {', '.join(unknown)} not in sweep {sweep.name!r}; "
+                f"it has {', '.join(sweep.experiments)}"
+            )
+        specs = [s for s in specs if s.config.experiment in cmd.experiments]
     total = sum(estimate_seconds(s.config) for s in specs)
     if cmd.dry_run:
         for s in specs:

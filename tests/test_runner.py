@@ -221,6 +221,10 @@ def test_sweep_exit_status_and_status_table(tmp_path: Path, capsys) -> None:
     assert "tiny" in (out / "logs" / "tiny.log").read_text()
     assert main(["sweep", str(sweep_file), "--out", str(out), "--dry-run"]) == 0
     assert "1 runs" in capsys.readouterr().out
+    assert main(["sweep", "fig1", "--experiments", "cartpole", "--dry-run"]) == 0
+    assert "40 runs" in capsys.readouterr().out
+    assert main(["sweep", "fig1", "--experiments", "cartpol", "--dry-run"]) == 2
+    assert "cartpol" in capsys.readouterr().err
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
