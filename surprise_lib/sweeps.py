@@ -28,12 +28,22 @@ from pathlib import Path
 from typing import Any
 
 from surprise_lib import checks
-from surprise_lib.config import METHODS, TeachingConfig
+from surprise_lib.config import METHODS, PAPER_SETTINGS, TeachingConfig
 from surprise_lib.dynamics import BOOK_MODEL
 from surprise_lib.envs import CARTPOLE, EXPERIMENTS, HALFCHEETAH, MOUNTAINCAR
 from surprise_lib.settings import nest
 
-__all__ = ["SWEEPS", "RunSpec", "Sweep", "Variant", "estimate_seconds", "load_sweep"]
+__all__ = [
+    "ETA_GRID_EXPERIMENTS",
+    "ETA_MULTIPLIERS",
+    "SWEEPS",
+    "RunSpec",
+    "Sweep",
+    "Variant",
+    "estimate_seconds",
+    "eta_grid_values",
+    "load_sweep",
+]
 
 
 @dataclass(frozen=True)
@@ -77,7 +87,8 @@ def _snapshot_epochs(name: str, value: Any, epochs: int) -> tuple[int, ...]:
 class Sweep:
     """experiments x methods x seeds x variants, with ``base`` changes for all.
 
-    ``seeds_by_experiment`` overrides ``seeds`` for the experiments it names;
+    ``seeds_by_experiment`` overrides ``seeds`` for the experiments it names,
+    and ``variants_by_experiment`` overrides ``variants`` the same way;
     ``snapshots`` are the epochs at which to save the Teacher's policy, per
     experiment (Fig. 3 replays them).
     """
@@ -89,6 +100,7 @@ class Sweep:
     variants: tuple[Variant, ...] = (Variant(),)
     base: dict[str, Any] = field(default_factory=dict)
     seeds_by_experiment: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    variants_by_experiment: dict[str, tuple[Variant, ...]] = field(default_factory=dict)
     snapshots: dict[str, tuple[int, ...]] = field(default_factory=dict)
     description: str = ""
 
@@ -101,7 +113,7 @@ class Sweep:
         specs = []
         for experiment in self.experiments:
             for method in self.methods:
-                for variant in self.variants:
+                for variant in self.variants_by_experiment.get(experiment, self.variants):
                     run_seeds = seeds or self.seeds_by_experiment.get(experiment, self.seeds)
                     for seed in run_seeds:
                         changes = {**self.base, **variant.changes}
@@ -145,8 +157,35 @@ def estimate_seconds(config: TeachingConfig) -> float:
 CLASSIC_SEEDS = tuple(range(10))
 CHEETAH_SEEDS = tuple(range(5))
 _SEEDS = {"halfcheetah": CHEETAH_SEEDS, "halfcheetah-headangle": CHEETAH_SEEDS}
-_ETA_T = (0.0, 0.001, 0.003, 0.01, 0.03, 0.1)
-_ETA_S = (0.0, 0.005, 0.015, 0.05, 0.15, 0.5)
+# The eta grid: each weight at 0 and at 0.1, 1, 3 and 10 times the paper's
+# value for the task, so the paper's cell is on the grid and the grid spans it
+# by an order of magnitude either way.
+ETA_MULTIPLIERS = (0.0, 0.1, 1.0, 3.0, 10.0)
+ETA_GRID_EXPERIMENTS = ("mountaincar-power", "cartpole-xlimit")
+# The grid runs with the fast minibatch loops (value fit, behaviour cloning,
+# dynamics fits; :mod:`surprise_lib.fastmlp`), measured to be statistically
+# the same as the autograd loops; the TRPO step stays on autograd.
+_FAST_LOOPS = {"teacher.value.fast": True, "student.fast": True, "dynamics.fast": True}
+
+
+def eta_grid_values(experiment: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The grid's (eta0_T values, eta0_S values) for one experiment."""
+    paper = PAPER_SETTINGS[EXPERIMENTS[checks.one_of("experiment", experiment, EXPERIMENTS)].env_id]
+
+    def scale(value: float) -> tuple[float, ...]:
+        return tuple(float(f"{m * value:.6g}") for m in ETA_MULTIPLIERS)
+
+    return scale(paper.eta0_teacher), scale(paper.eta0_student)
+
+
+def _eta_variants(experiment: str) -> tuple[Variant, ...]:
+    etas_t, etas_s = eta_grid_values(experiment)
+    return tuple(
+        Variant(f"eta0_teacher={t:g},eta0_student={s:g}", {"eta0_teacher": t, "eta0_student": s})
+        for t in etas_t
+        for s in etas_s
+    )
+
 
 SWEEPS: dict[str, Sweep] = {
     s.name: s
@@ -195,17 +234,12 @@ SWEEPS: dict[str, Sweep] = {
         ),
         Sweep(
             "eta-grid",
-            ("mountaincar-power", "cartpole-xlimit"),
+            ETA_GRID_EXPERIMENTS,
             ("ours",),
             (0, 1, 2),
-            variants=tuple(
-                Variant(
-                    f"eta0_teacher={t},eta0_student={s}", {"eta0_teacher": t, "eta0_student": s}
-                )
-                for t in _ETA_T
-                for s in _ETA_S
-            ),
-            description="the two surprise weights on a grid",
+            base=_FAST_LOOPS,
+            variants_by_experiment={e: _eta_variants(e) for e in ETA_GRID_EXPERIMENTS},
+            description="the two surprise weights on a grid (chapter 11)",
         ),
         Sweep(
             "smoke",

@@ -21,9 +21,11 @@ import torch
 
 from surprise_lib import results
 from surprise_lib.cli import main
+from surprise_lib.config import PAPER_SETTINGS
+from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.runner import RunOptions, execute, run_all
-from surprise_lib.sweeps import RunSpec, Sweep, load_sweep
+from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, RunSpec, Sweep, load_sweep
 from surprise_lib.teaching import TeachingConfig, run
 
 torch.set_num_threads(1)
@@ -300,7 +302,17 @@ def test_named_sweeps_expand_and_share_folders() -> None:
         assert fig2[path].config == fidelity[path].config
     assert len(load_sweep("fig1").runs()) == 2 * 4 * 10 + 4 * 5
     grid = load_sweep("eta-grid").runs()
-    assert len(grid) == 2 * 36 * 3
+    assert len(grid) == 2 * 25 * 3
+    for experiment in ETA_GRID_EXPERIMENTS:
+        paper = PAPER_SETTINGS[EXPERIMENTS[experiment].env_id]
+        cells = {
+            (s.config.eta0_teacher, s.config.eta0_student)
+            for s in grid
+            if s.config.experiment == experiment
+        }
+        assert len(cells) == 25 and (paper.eta0_teacher, paper.eta0_student) in cells
+        assert (0.0, 0.0) in cells and (10 * paper.eta0_teacher, 10 * paper.eta0_student) in cells
+    assert all(s.config.dynamics.fast and not s.config.teacher.trpo.fast for s in grid)
     with pytest.raises(ValueError, match="sweep must be one of"):
         load_sweep("fig9")
     with pytest.raises(ValueError, match="experiment"):
