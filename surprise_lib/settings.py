@@ -160,9 +160,10 @@ def _conform_union(name: str, tp: Any, value: Any, bad: ValueError) -> Any:
         if type(None) in args:
             return None
         raise bad
-    for arg in args:
-        if arg is type(None):
-            continue
+    options = [arg for arg in args if arg is not type(None)]
+    if len(options) == 1:  # ``T | None``: T's own message says more
+        return _conform(name, options[0], value)
+    for arg in options:
         try:
             return _conform(name, arg, value)
         except ValueError:

@@ -1,0 +1,244 @@
+"""Sliders for the two surprise weights (chapter 11).
+
+Two controls, both ipywidgets:
+
+* :func:`grid_explorer` needs no kernel. Every cell of the eta grid is drawn
+  once, when the notebook runs, into an image; the images sit in nested
+  :class:`ipywidgets.Stack` s (experiment, then eta0_T, then eta0_S) whose
+  ``selected_index`` is linked in the browser (:func:`ipywidgets.jslink`) to
+  a selector and two sliders. The widget state is saved in the notebook, so
+  the static book shows the same sliders, and moving one swaps an image that
+  is already in the page.
+* :func:`live_control` needs a kernel (JupyterLab): any weights, any Student,
+  a short run trained there and then, its curves redrawn after every epoch
+  beside the grid's nearest cell. :func:`live_config` refuses a run that would
+  take longer than :data:`LIVE_LIMIT_SECONDS`; :func:`live_run` is the
+  callback, usable (and tested) without any widget.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import ipywidgets as w
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from surprise_lib import checks, plots
+from surprise_lib.config import TeachingConfig
+from surprise_lib.envs import EXPERIMENTS
+from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, estimate_seconds, eta_grid_values
+from surprise_lib.teaching import TeachingLoop
+from surprise_lib.weights import LAST, cell_figure, final_returns, grid_runs, png
+
+__all__ = ["LIVE_LIMIT_SECONDS", "grid_explorer", "live_config", "live_control", "live_run"]
+
+#: The longest run (estimated single-core seconds) the live control starts.
+LIVE_LIMIT_SECONDS = 60.0
+
+
+def _caption(runs: pd.DataFrame, experiment: str, cell: tuple[float, float]) -> str:
+    student = final_returns(runs, "student_return")
+    teacher = final_returns(runs, "teacher_return")
+    head = f"<b>{experiment}</b>: η0_T = {cell[0]:g}, η0_S = {cell[1]:g}"
+    if cell not in student.index:
+        return f"{head}: not run yet"
+    s, t = student.loc[cell], teacher.loc[cell]
+    return (
+        f"{head}: Student {s['mean']:.1f} ± {s['std']:.1f}, Teacher {t['mean']:.1f} ± "
+        f"{t['std']:.1f} (final return, mean ± std over {int(s['seeds'])} seeds)"
+    )
+
+
+def _experiment_panel(runs: pd.DataFrame, experiment: str) -> w.VBox:
+    etas_t, etas_s = eta_grid_values(experiment)
+    start = (etas_t.index(etas_t[2]), etas_s.index(etas_s[2]))  # the paper's cell
+    slider_t = w.SelectionSlider(options=[(f"{v:g}", v) for v in etas_t], index=start[0],
+                                 description="η0_T", continuous_update=True)  # fmt: skip
+    slider_s = w.SelectionSlider(options=[(f"{v:g}", v) for v in etas_s], index=start[1],
+                                 description="η0_S", continuous_update=True)  # fmt: skip
+    rows = []
+    for t in etas_t:
+        cells = [
+            w.VBox([w.HTML(_caption(runs, experiment, (t, s))),
+                    w.Image(value=png(cell_figure(runs, experiment, (t, s))), format="png")])
+            for s in etas_s
+        ]  # fmt: skip
+        row = w.Stack(cells, selected_index=start[1])
+        w.jslink((slider_s, "index"), (row, "selected_index"))
+        rows.append(row)
+    column = w.Stack(rows, selected_index=start[0])
+    w.jslink((slider_t, "index"), (column, "selected_index"))
+    return w.VBox([w.HBox([slider_t, slider_s]), column])
+
+
+def grid_explorer(
+    root: str | os.PathLike, experiments: tuple[str, ...] = ETA_GRID_EXPERIMENTS
+) -> w.VBox:
+    """Sliders over the eta grid's runs under ``root`` that work without a kernel.
+
+    A selector picks the experiment; the sliders snap to its grid's values
+    and start at the paper's cell. Each cell shows its learning curves and
+    the grid's heat maps with the cell outlined (:func:`~surprise_lib.weights.cell_figure`).
+    """
+    panels = [_experiment_panel(grid_runs(root, e), e) for e in experiments]
+    chooser = w.Dropdown(options=list(experiments), index=0, description="experiment")
+    stack = w.Stack(panels, selected_index=0)
+    w.jslink((chooser, "index"), (stack, "selected_index"))
+    return w.VBox([chooser, stack])
+
+
+def live_config(
+    experiment: str,
+    eta0_teacher: float,
+    eta0_student: float,
+    epochs: int,
+    student_env_kwargs: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    limit_seconds: float = LIVE_LIMIT_SECONDS,
+) -> TeachingConfig:
+    """The configuration of a live run (``ours``; the paper's other settings).
+
+    ``student_env_kwargs`` replaces the experiment's Student (e.g.
+    ``{"x_limit": 1.8}`` on Cart-Pole). Bad weights, epochs or keyword
+    arguments raise the library's own ``ValueError``; a run estimated to take
+    more than ``limit_seconds`` on one core raises one that names the
+    longest allowed length.
+    """
+    changes: dict[str, Any] = {"experiment": experiment, "method": "ours", "seed": seed,
+                               "eta0_teacher": eta0_teacher, "eta0_student": eta0_student,
+                               "epochs": epochs}  # fmt: skip
+    if student_env_kwargs is not None:
+        changes["student_env_kwargs"] = dict(student_env_kwargs)
+    cfg = TeachingConfig.from_dict(changes)
+    cost = estimate_seconds(cfg)
+    if cost > checks.positive("limit_seconds", limit_seconds):
+        most = max(1, math.floor(cfg.epochs * limit_seconds / cost))
+        raise ValueError(
+            f"{epochs} epochs of {experiment} would take about {cost:.0f} s; the live control "
+            f"runs at most {limit_seconds:.0f} s here (at most {most} epochs). Longer runs: "
+            f"`surprise-lib run` in a terminal."
+        )
+    return cfg
+
+
+def live_run(
+    cfg: TeachingConfig, on_epoch: Callable[[pd.DataFrame], None] | None = None
+) -> pd.DataFrame:
+    """Train ``cfg`` and return its history (the table of :func:`surprise_lib.teaching.run`);
+    ``on_epoch`` gets the history so far after every epoch."""
+    loop = TeachingLoop(cfg)
+    for _ in range(cfg.epochs):
+        loop.epoch()
+        if on_epoch is not None:
+            on_epoch(loop.history())
+    return loop.history()
+
+
+def _nearest_cell(experiment: str, cell: tuple[float, float]) -> tuple[float, float]:
+    """The grid cell nearest to ``cell`` on a log scale (0 is its own point)."""
+
+    def near(values: tuple[float, ...], v: float) -> float:
+        key = [abs(np.log10(x + 1e-6) - np.log10(v + 1e-6)) for x in values]
+        return values[int(np.argmin(key))]
+
+    etas_t, etas_s = eta_grid_values(experiment)
+    return near(etas_t, cell[0]), near(etas_s, cell[1])
+
+
+def live_figure(history: pd.DataFrame, cfg: TeachingConfig, grid: pd.DataFrame) -> plt.Figure:
+    """A live run's curves (solid), with the grid's nearest cell (dashed, mean
+    over its seeds) when ``grid`` holds runs of the same experiment."""
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    for column, colour, who in (("teacher_return", plots.TEACHER, "Teacher"),
+                                ("student_return", plots.STUDENT, "Student")):  # fmt: skip
+        ax.plot(history.epoch, history[column], color=colour, lw=2, label=f"{who} (this run)")
+    if not grid.empty:
+        cell = _nearest_cell(cfg.experiment, (cfg.eta0_teacher, cfg.eta0_student))
+        rows = grid[(grid.eta0_teacher == cell[0]) & (grid.eta0_student == cell[1])]
+        rows = rows[rows.epoch <= max(cfg.epochs, 1)]
+        for column, colour, who in (("teacher_return", plots.TEACHER, "Teacher"),
+                                    ("student_return", plots.STUDENT, "Student")):  # fmt: skip
+            mean = rows.groupby("epoch")[column].mean()
+            label = f"{who}, grid η0_T = {cell[0]:g}, η0_S = {cell[1]:g}"
+            ax.plot(mean.index, mean.values, color=colour, ls="--", lw=1.2, label=label)
+    title = f"{cfg.experiment}, η0_T = {cfg.eta0_teacher:g}, η0_S = {cfg.eta0_student:g}"
+    ax.set(xlim=(0, cfg.epochs), xlabel="epoch", ylabel="mean episode return", title=title)
+    ax.legend(fontsize="x-small", loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def _student_kwargs(text: str) -> dict[str, Any] | None:
+    text = text.strip()
+    if not text:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        message = f"Student keyword arguments must be a JSON object, got {text!r}: {err}"
+        raise ValueError(message) from None
+    if not isinstance(value, dict):
+        raise ValueError(f"Student keyword arguments must be a JSON object, got {text!r}")
+    return value
+
+
+def live_control(root: str | os.PathLike, experiment: str = "mountaincar-power") -> w.VBox:
+    """Run ``ours`` with any weights and Student, live in a kernel, beside the grid."""
+    checks.one_of("experiment", experiment, EXPERIMENTS)
+    cfg0 = TeachingConfig(experiment=experiment, method="ours")
+    chooser = w.Dropdown(options=list(EXPERIMENTS), value=experiment, description="experiment")
+    eta_t = w.FloatText(cfg0.eta0_teacher, description="η0_T", step=0.001)
+    eta_s = w.FloatText(cfg0.eta0_student, description="η0_S", step=0.001)
+    kwargs = w.Text("", description="Student", placeholder='e.g. {"x_limit": 1.8}; blank: the pair')
+    epochs = w.BoundedIntText(30, min=1, max=1000, description="epochs")
+    button = w.Button(description="run", button_style="primary", icon="play")
+    bar = w.IntProgress(0, min=0, max=1, description="epoch 0")
+    message = w.HTML()
+    image = w.Image(format="png")
+
+    def start(_=None) -> None:
+        message.value = ""
+        try:
+            cfg = live_config(chooser.value, eta_t.value, eta_s.value, epochs.value,
+                              _student_kwargs(kwargs.value))  # fmt: skip
+        except ValueError as err:
+            message.value = f"<span style='color:#b00'>{_escape(err)}</span>"
+            return
+        grid = grid_runs(root, cfg.experiment) if cfg.experiment in ETA_GRID_EXPERIMENTS else None
+        grid = grid if grid is not None else pd.DataFrame()
+        bar.max, bar.value, button.disabled = cfg.epochs, 0, True
+
+        def show(history: pd.DataFrame) -> None:
+            bar.value = len(history)
+            bar.description = f"epoch {len(history)}"
+            image.value = png(live_figure(history, cfg, grid))
+
+        try:
+            history = live_run(cfg, show)
+            last = history.tail(LAST)
+            message.value = (
+                f"done: Student {last.student_return.mean():.1f}, Teacher "
+                f"{last.teacher_return.mean():.1f} (mean of the last {len(last)} epochs)"
+            )
+        finally:
+            button.disabled = False
+
+    def paper_weights(change: dict[str, Any]) -> None:
+        paper = TeachingConfig(experiment=change["new"], method="ours")
+        eta_t.value, eta_s.value = paper.eta0_teacher, paper.eta0_student
+
+    chooser.observe(paper_weights, names="value")
+    button.on_click(start)
+    row1 = w.HBox([chooser, eta_t, eta_s])
+    row2 = w.HBox([kwargs, epochs, button, bar])
+    return w.VBox([row1, row2, message, image])
+
+
+def _escape(err: Exception) -> str:
+    return str(err).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")

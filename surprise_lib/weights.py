@@ -1,0 +1,141 @@
+"""The eta grid: the two surprise weights' runs as tables and figures (chapter 11).
+
+The ``eta-grid`` sweep (:data:`surprise_lib.sweeps.SWEEPS`) runs ``ours`` at
+every pair of eta0_T and eta0_S values of :func:`~surprise_lib.sweeps.eta_grid_values`.
+:func:`grid_runs` reads those runs back, :func:`final_returns` reduces them to
+one number per cell (the mean over seeds of each run's last 20 epochs), and
+:func:`cell_figure` draws one cell: its learning curves beside heat maps of the
+whole grid with the cell marked. The sliders of :mod:`surprise_lib.explorer`
+show these figures.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from matplotlib.patches import Rectangle
+
+from surprise_lib import checks, plots
+from surprise_lib.analysis import per_seed
+from surprise_lib.envs import EXPERIMENTS
+from surprise_lib.results import ResultsError, load
+from surprise_lib.sweeps import eta_grid_values
+
+__all__ = ["cell_figure", "final_returns", "grid_runs", "png"]
+
+# A grid variant's folder name, as the eta-grid sweep writes it.
+_LABEL = re.compile(r"eta0_teacher=[0-9.e+-]+,eta0_student=[0-9.e+-]+")
+LAST = 20  # epochs averaged per run: the book's statistic, as in chapters 8-10
+
+
+def grid_runs(root: str | os.PathLike, experiment: str) -> pd.DataFrame:
+    """Every finished eta-grid run of ``experiment`` under the results folder
+    ``root``: the long table of :func:`surprise_lib.results.load` (one row per
+    epoch and run) with float columns ``eta0_teacher`` and ``eta0_student``.
+
+    An experiment with no grid runs yet gives an empty table, so a reader
+    whose sweep is half done still sees the cells that exist.
+    """
+    checks.one_of("experiment", experiment, EXPERIMENTS)
+    folder = Path(root, experiment, "ours")
+    try:
+        table = load(folder) if folder.is_dir() else pd.DataFrame()
+    except ResultsError as err:
+        if "no finished runs" not in str(err):
+            raise
+        table = pd.DataFrame()
+    if table.empty:
+        columns = ["experiment", "variant", "seed", "epoch", "eta0_teacher", "eta0_student"]
+        return pd.DataFrame(columns=columns)
+    table = table[table.variant.str.fullmatch(_LABEL)].copy()
+    for name in ("eta0_teacher", "eta0_student"):
+        table[name] = table[name].astype(float)
+    return table
+
+
+def final_returns(runs: pd.DataFrame, column: str) -> pd.DataFrame:
+    """Per cell of the grid: ``mean``, ``std`` and ``seeds`` of ``column``
+    averaged over each run's last 20 epochs (index eta0_teacher, eta0_student)."""
+    if runs.empty:
+        index = pd.MultiIndex.from_arrays([[], []], names=["eta0_teacher", "eta0_student"])
+        return pd.DataFrame(columns=["mean", "std", "seeds"], index=index)
+    finals = per_seed(runs, column, LAST).rename("value").reset_index()
+    cells = runs.groupby("variant")[["eta0_teacher", "eta0_student"]].first()
+    finals = finals.join(cells, on="variant")
+    stats = finals.groupby(["eta0_teacher", "eta0_student"])["value"].agg(["mean", "std", "count"])
+    return stats.rename(columns={"count": "seeds"})
+
+
+def _heat_map(ax, finals: pd.DataFrame, experiment: str, cell, title: str, cmap: str) -> None:
+    etas_t, etas_s = eta_grid_values(experiment)
+    grid = np.full((len(etas_t), len(etas_s)), np.nan)
+    for (t, s), row in finals["mean"].items():
+        if t in etas_t and s in etas_s:
+            grid[etas_t.index(t), etas_s.index(s)] = row
+    top = _top(experiment)
+    ax.set_facecolor("0.92")  # cells not run yet
+    ax.imshow(grid, cmap=cmap, origin="lower", aspect="auto", vmin=0.0, vmax=top)
+    for (i, j), value in np.ndenumerate(grid):
+        text, colour = ("not run", "0.4") if np.isnan(value) else (f"{value:.0f}", "black")
+        if value > 0.6 * top:
+            colour = "white"
+        ax.text(j, i, text, ha="center", va="center", fontsize=8, color=colour)
+    i, j = etas_t.index(cell[0]), etas_s.index(cell[1])
+    ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="black", lw=2.5))
+    ax.set_xticks(range(len(etas_s)), [f"{v:g}" for v in etas_s], fontsize=8)
+    ax.set_yticks(range(len(etas_t)), [f"{v:g}" for v in etas_t], fontsize=8)
+    ax.set(xlabel="η0_S (Student surprise weight)", ylabel="η0_T (Teacher surprise weight)")
+    ax.set_title(title)
+    ax.grid(False)
+
+
+def _top(experiment: str) -> float:
+    """The best return of a task's episode, the heat maps' upper colour limit."""
+    return 100.0 if "mountaincar" in experiment else 200.0
+
+
+def cell_figure(runs: pd.DataFrame, experiment: str, cell: tuple[float, float]) -> plt.Figure:
+    """One grid cell: its Teacher and Student learning curves (mean ± std over
+    seeds), beside heat maps of the final Student and Teacher returns over
+    the whole grid with ``cell`` (eta0_T, eta0_S) outlined."""
+    etas_t, etas_s = eta_grid_values(experiment)
+    if cell[0] not in etas_t or cell[1] not in etas_s:
+        raise ValueError(
+            f"cell {cell} is not on {experiment}'s grid (eta0_T in {etas_t}, eta0_S in {etas_s})"
+        )
+    fig, axes = plt.subplots(1, 3, figsize=(13.5, 3.6), width_ratios=(1.25, 1, 1))
+    rows = runs[(runs.eta0_teacher == cell[0]) & (runs.eta0_student == cell[1])]
+    if rows.empty:
+        axes[0].text(0.5, 0.5, "not run yet", ha="center", va="center", transform=axes[0].transAxes)
+        axes[0].set_title(f"η0_T = {cell[0]:g}, η0_S = {cell[1]:g}")
+    else:
+        plots.learning_curves(
+            rows,
+            group=None,
+            ax=axes[0],
+            labels={"teacher_return": "Teacher", "student_return": "Student"},
+            title=f"η0_T = {cell[0]:g}, η0_S = {cell[1]:g} ({rows.seed.nunique()} seeds)",
+        )
+        axes[0].set_ylim(-0.05 * _top(experiment), 1.05 * _top(experiment))
+    for ax, column, who, cmap in (
+        (axes[1], "student_return", "Student", "Reds"),
+        (axes[2], "teacher_return", "Teacher", "Blues"),
+    ):
+        title = f"{who}'s final return (last {LAST} epochs)"
+        _heat_map(ax, final_returns(runs, column), experiment, cell, title, cmap)
+    fig.tight_layout()
+    return fig
+
+
+def png(fig: plt.Figure, dpi: int = 72) -> bytes:
+    """The figure as PNG bytes (and closed), for an image widget."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    plt.close(fig)
+    return buffer.getvalue()

@@ -1,0 +1,164 @@
+"""The eta grid's tables and figures, the static sliders and the live control (chapter 11)."""
+
+from __future__ import annotations
+
+import gc
+import math
+import warnings
+from pathlib import Path
+
+import ipywidgets as w
+import pandas as pd
+import pytest
+import torch
+from ipywidgets.widgets.widget_link import Link
+
+from surprise_lib import explorer, weights
+from surprise_lib.analysis import per_seed
+from surprise_lib.runner import execute
+from surprise_lib.sweeps import Sweep, Variant, eta_grid_values
+from surprise_lib.teaching import TeachingConfig, run
+
+torch.set_num_threads(1)
+EXPERIMENT = "mountaincar-power"
+ETAS_T, ETAS_S = eta_grid_values(EXPERIMENT)
+CELLS = [(ETAS_T[2], ETAS_S[2]), (ETAS_T[0], ETAS_S[4])]  # the paper's cell and a corner
+
+
+@pytest.fixture(scope="module")
+def grid_root(tmp_path_factory) -> Path:
+    """Two tiny grid cells of two seeds each, written by the runner, plus a
+    run of another variant that the grid must ignore."""
+    root = tmp_path_factory.mktemp("results")
+    variants = tuple(
+        Variant(f"eta0_teacher={t:g},eta0_student={s:g}", {"eta0_teacher": t, "eta0_student": s})
+        for t, s in CELLS
+    ) + (Variant("other", {"eta0_student": 0.2}),)
+    sweep = Sweep("tiny", (EXPERIMENT,), ("ours",), (0, 1), variants=variants,
+                  base={"epochs": 3, "batch_size": 200})  # fmt: skip
+    for spec in sweep.runs():
+        assert execute(spec, root).status == "done"
+    return root
+
+
+def test_grid_runs_reads_only_grid_cells_and_their_weights(grid_root: Path) -> None:
+    runs = weights.grid_runs(grid_root, EXPERIMENT)
+    assert set(zip(runs.eta0_teacher, runs.eta0_student, strict=True)) == set(CELLS)
+    assert len(runs) == len(CELLS) * 2 * 3  # cells x seeds x epochs
+    assert weights.grid_runs(grid_root, "cartpole-xlimit").empty  # nothing run yet
+    with pytest.raises(ValueError, match="experiment"):
+        weights.grid_runs(grid_root, "mountaincar-powr")
+
+
+def test_final_returns_are_the_seed_mean_of_each_runs_last_epochs(grid_root: Path) -> None:
+    runs = weights.grid_runs(grid_root, EXPERIMENT)
+    finals = weights.final_returns(runs, "student_return")
+    by_seed = per_seed(runs, "student_return", weights.LAST)
+    for t, s in CELLS:
+        label = f"eta0_teacher={t:g},eta0_student={s:g}"
+        values = by_seed.xs(label, level="variant")
+        assert finals.loc[(t, s), "mean"] == pytest.approx(values.mean())
+        assert finals.loc[(t, s), "std"] == pytest.approx(values.std(), nan_ok=True)
+        assert finals.loc[(t, s), "seeds"] == 2
+    assert weights.final_returns(runs.iloc[:0], "student_return").empty
+
+
+def test_cell_figure_refuses_a_cell_off_the_grid(grid_root: Path) -> None:
+    runs = weights.grid_runs(grid_root, EXPERIMENT)
+    with pytest.raises(ValueError, match="not on mountaincar-power's grid"):
+        weights.cell_figure(runs, EXPERIMENT, (0.02, 0.05))
+    image = weights.png(weights.cell_figure(runs, EXPERIMENT, CELLS[0]))
+    assert image.startswith(b"\x89PNG")
+
+
+def _links(widget: w.Widget) -> list[tuple[w.Widget, str, w.Widget, str]]:
+    """Every jslink whose source or target is ``widget``."""
+    with warnings.catch_warnings():  # isinstance wakes deprecated lazy modules
+        warnings.simplefilter("ignore")
+        links = [obj for obj in gc.get_objects() if isinstance(obj, Link)]
+    return [(*k.source, *k.target) for k in links if widget in (k.source[0], k.target[0])]
+
+
+def test_grid_explorer_links_sliders_to_every_cell_in_the_browser(grid_root: Path) -> None:
+    box = explorer.grid_explorer(grid_root, (EXPERIMENT, "cartpole-xlimit"))
+    chooser, experiments = box.children
+    assert (chooser, "index", experiments, "selected_index") in _links(chooser)
+    for panel, name in zip(experiments.children, (EXPERIMENT, "cartpole-xlimit"), strict=True):
+        (slider_t, slider_s), column = panel.children[0].children, panel.children[1]
+        etas_t, etas_s = eta_grid_values(name)
+        assert [v for _, v in slider_t.options] == list(etas_t)
+        assert [v for _, v in slider_s.options] == list(etas_s)
+        assert (slider_t, "index", column, "selected_index") in _links(slider_t)
+        assert len(column.children) == len(etas_t)
+        for row in column.children:
+            assert (slider_s, "index", row, "selected_index") in _links(row)
+            assert len(row.children) == len(etas_s)
+        # The starting cell is the paper's; its caption gives its numbers.
+        start = column.children[column.selected_index].children[column.children[0].selected_index]
+        caption, image = start.children
+        assert bytes(image.value).startswith(b"\x89PNG")
+        if name == EXPERIMENT:
+            assert f"η0_T = {etas_t[2]:g}, η0_S = {etas_s[2]:g}: Student" in caption.value
+            assert "over 2 seeds" in caption.value
+        else:
+            assert caption.value.endswith("not run yet")
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"eta0_teacher": -0.1}, "eta0_teacher"),
+        ({"eta0_student": math.nan}, "eta0_student"),
+        ({"eta0_student": "a lot"}, "eta0_student"),
+        ({"epochs": 0}, "epochs"),
+    ],
+)
+def test_live_config_gives_the_librarys_errors(changes: dict, field: str) -> None:
+    args = {"eta0_teacher": 0.01, "eta0_student": 0.05, "epochs": 5, **changes}
+    with pytest.raises(ValueError) as live:
+        explorer.live_config(EXPERIMENT, **args)
+    with pytest.raises(ValueError) as library:
+        TeachingConfig(experiment=EXPERIMENT, method="ours", **args)
+    assert str(live.value) == str(library.value) and field in str(live.value)
+
+
+def test_live_config_refuses_long_runs_and_bad_students() -> None:
+    with pytest.raises(ValueError, match=r"runs at most 60 s here \(at most \d+ epochs\)"):
+        explorer.live_config("halfcheetah-headangle", 0.001, 0.001, 200)
+    with pytest.raises(ValueError, match="unknown keyword argument"):
+        explorer.live_config(EXPERIMENT, 0.01, 0.05, 5, {"pwer": 0.5})
+    cfg = explorer.live_config("cartpole", 0.005, 0.005, 5, {"x_limit": 1.8})
+    assert cfg.student_env_kwargs["x_limit"] == 1.8 and cfg.method == "ours"
+
+
+def test_live_run_reports_every_epoch_and_equals_the_librarys_run() -> None:
+    cfg = TeachingConfig(experiment=EXPERIMENT, method="ours", epochs=3, batch_size=200)
+    seen: list[int] = []
+    history = explorer.live_run(cfg, lambda h: seen.append(len(h)))
+    assert seen == [1, 2, 3]
+    reference = run(cfg, progress=False)
+    columns = [c for c in reference.columns if c != "wall_time_s"]
+    pd.testing.assert_frame_equal(history[columns], reference[columns])
+
+
+def test_live_control_shows_errors_and_runs(grid_root: Path) -> None:
+    box = explorer.live_control(grid_root, EXPERIMENT)
+    (chooser, eta_t, eta_s), (kwargs, epochs, button, bar) = (
+        box.children[0].children,
+        box.children[1].children,
+    )
+    message, image = box.children[2], box.children[3]
+    eta_s.value = -1.0
+    button.click()
+    assert "eta0_student must be a finite number &gt;= 0, got -1.0" in message.value
+    kwargs.value = "{power: 1}"
+    eta_s.value = 0.05
+    button.click()
+    assert "must be a JSON object" in message.value
+    kwargs.value = ""
+    epochs.value = 2
+    button.click()
+    assert message.value.startswith("done:") and bar.value == bar.max == 2
+    assert bytes(image.value).startswith(b"\x89PNG") and not button.disabled
+    chooser.value = "cartpole-xlimit"
+    assert (eta_t.value, eta_s.value) == (0.005, 0.005)  # that task's paper weights
