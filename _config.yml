@@ -104,6 +104,10 @@ sphinx:
     # theme underneath adds a second search box in a header bar.
     html_theme_options:
       navbar_persistent: []
+    # The colour mode's default ("auto": follow the reader's system), stated:
+    # left empty, a page with no stored preference logs "invalid theme mode".
+    html_context:
+      default_mode: auto
     # Anchors on headings down to level 3, so pages can link to sections.
     myst_heading_anchors: 3
     bibtex_reference_style: author_year

@@ -16,6 +16,8 @@ parts:
       - file: notebooks/08_identical_agents
       - file: notebooks/09_heterogeneous_students
       - file: notebooks/10_what_the_teacher_shows
+      - file: notebooks/11_weighing_surprises
+      - file: notebooks/12_scaling_out
       # Each further chapter is one line here, in the order of the chapter plan
       # (book/intro.md).
   - caption: Appendix

@@ -43,7 +43,8 @@ class RunCommand:
     checkpoint_every: int = 10
     """epochs between checkpoints (one is also written on SIGTERM or SIGINT)"""
     restart: bool = False
-    """discard a checkpoint or folder made by another configuration or code, and start again"""
+    """discard a checkpoint or folder made by another configuration or code, and start again
+    (a finished run of this configuration is kept: delete its folder to rerun it)"""
     progress: bool = True
     """show a progress bar over the epochs"""
 
@@ -74,7 +75,8 @@ class SweepCommand:
     checkpoint_every: int = 10
     """epochs between checkpoints"""
     restart: bool = False
-    """discard checkpoints or folders made by another configuration or code"""
+    """discard checkpoints or folders made by another configuration or code (finished runs
+    of the same configuration are kept)"""
     progress: bool | None = None
     """show the overall progress bar; default: when the output is a terminal"""
 

@@ -6,7 +6,8 @@ configuration is skipped; an unfinished one resumes from ``checkpoint.pt``
 (written every ``checkpoint_every`` epochs and on SIGTERM/SIGINT), and the
 resumed run is bit-identical to one that never stopped. A checkpoint or a
 folder made by another configuration or another version of the code is
-refused with a message, or discarded with ``restart=True``.
+refused with a message, or discarded with ``restart=True``; a finished run of
+the same configuration is never recomputed (delete its folder to rerun it).
 
 :func:`run_all` runs a list of specs, longest first, on ``workers``
 processes (``backend="local"``: a spawn process pool, one torch and one BLAS
@@ -269,7 +270,9 @@ def execute(spec: RunSpec, out: str | os.PathLike, options: RunOptions | None = 
         manifest = _check_folder(spec, run_dir, options.restart)
     except ResultsError as err:
         return Outcome(str(spec.path), "failed", str(err))
-    if manifest is not None and manifest["status"] == "done" and not options.restart:
+    # A finished run of this very configuration is kept, even with ``restart``
+    # (which only discards what another configuration or code left behind).
+    if manifest is not None and manifest["status"] == "done":
         have = set(manifest.get("snapshot_epochs", []))
         if set(spec.snapshots) <= have:
             files = _gathered(run_dir) if options.gather else {}

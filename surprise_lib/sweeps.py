@@ -246,6 +246,8 @@ SWEEPS: dict[str, Sweep] = {
             ("mountaincar-power", "cartpole-xlimit"),
             ("ours", "trpo"),
             (0, 1),
+            # Its own label: the tiny runs must never land in a figure's folders.
+            variants=(Variant("smoke"),),
             base={"epochs": 3, "batch_size": 200},
             description="tiny runs that check the runner end to end in seconds",
         ),

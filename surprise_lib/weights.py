@@ -22,12 +22,20 @@ import pandas as pd
 from matplotlib.patches import Rectangle
 
 from surprise_lib import checks, plots
-from surprise_lib.analysis import per_seed
-from surprise_lib.envs import EXPERIMENTS
+from surprise_lib.analysis import compare, per_seed
+from surprise_lib.envs import EPISODE_STEPS, EXPERIMENTS, MOUNTAINCAR
 from surprise_lib.results import ResultsError, load
 from surprise_lib.sweeps import eta_grid_values
 
-__all__ = ["cell_figure", "final_returns", "grid_runs", "png"]
+__all__ = [
+    "along_student_weight",
+    "cell_figure",
+    "final_returns",
+    "final_table",
+    "goal_table",
+    "grid_runs",
+    "png",
+]
 
 # A grid variant's folder name, as the eta-grid sweep writes it.
 _LABEL = re.compile(r"eta0_teacher=[0-9.e+-]+,eta0_student=[0-9.e+-]+")
@@ -37,7 +45,8 @@ LAST = 20  # epochs averaged per run: the book's statistic, as in chapters 8-10
 def grid_runs(root: str | os.PathLike, experiment: str) -> pd.DataFrame:
     """Every finished eta-grid run of ``experiment`` under the results folder
     ``root``: the long table of :func:`surprise_lib.results.load` (one row per
-    epoch and run) with float columns ``eta0_teacher`` and ``eta0_student``.
+    epoch and run; ``run`` relative to ``root``) with float columns
+    ``eta0_teacher`` and ``eta0_student``.
 
     An experiment with no grid runs yet gives an empty table, so a reader
     whose sweep is half done still sees the cells that exist.
@@ -50,12 +59,14 @@ def grid_runs(root: str | os.PathLike, experiment: str) -> pd.DataFrame:
         if "no finished runs" not in str(err):
             raise
         table = pd.DataFrame()
-    if table.empty:
-        columns = ["experiment", "variant", "seed", "epoch", "eta0_teacher", "eta0_student"]
+    if not table.empty:
+        table = table[table.variant.str.fullmatch(_LABEL)].copy()
+    if table.empty:  # no runs, or only other sweeps' runs of this experiment
+        columns = ["experiment", "variant", "run", "seed", "epoch", "eta0_teacher", "eta0_student"]
         return pd.DataFrame(columns=columns)
-    table = table[table.variant.str.fullmatch(_LABEL)].copy()
     for name in ("eta0_teacher", "eta0_student"):
         table[name] = table[name].astype(float)
+    table["run"] = f"{experiment}/ours/" + table["run"]  # relative to ``root``
     return table
 
 
@@ -65,11 +76,56 @@ def final_returns(runs: pd.DataFrame, column: str) -> pd.DataFrame:
     if runs.empty:
         index = pd.MultiIndex.from_arrays([[], []], names=["eta0_teacher", "eta0_student"])
         return pd.DataFrame(columns=["mean", "std", "seeds"], index=index)
+    stats = (
+        _per_run(runs, column)
+        .groupby(["eta0_teacher", "eta0_student"])["value"]
+        .agg(["mean", "std", "count"])
+    )
+    return stats.rename(columns={"count": "seeds"})
+
+
+def _per_run(runs: pd.DataFrame, column: str) -> pd.DataFrame:
+    """One row per run: its cell and its mean ``column`` over its last epochs."""
     finals = per_seed(runs, column, LAST).rename("value").reset_index()
     cells = runs.groupby("variant")[["eta0_teacher", "eta0_student"]].first()
-    finals = finals.join(cells, on="variant")
-    stats = finals.groupby(["eta0_teacher", "eta0_student"])["value"].agg(["mean", "std", "count"])
-    return stats.rename(columns={"count": "seeds"})
+    return finals.join(cells, on="variant")
+
+
+def final_table(runs: pd.DataFrame, column: str) -> pd.DataFrame:
+    """The grid as a table: mean final ``column`` per cell (rows eta0_T, columns eta0_S)."""
+    return final_returns(runs, column)["mean"].astype(float).unstack("eta0_student")
+
+
+def goal_table(runs: pd.DataFrame, column: str = "teacher_return") -> pd.DataFrame:
+    """Per cell, how many seeds earned the goal at all (final ``column`` above 0)."""
+    if runs.empty:
+        return pd.DataFrame()
+    per_run = _per_run(runs, column)
+    reached = per_run.assign(value=per_run.value > 0)
+    return reached.groupby(["eta0_teacher", "eta0_student"]).value.sum().unstack("eta0_student")
+
+
+def along_student_weight(
+    runs: pd.DataFrame, experiment: str, column: str = "student_return"
+) -> pd.DataFrame:
+    """At the paper's eta0_T, each nonzero eta0_S against eta0_S = 0 (the
+    surprise maximiser): mean ± std per arm, the difference with its bootstrap
+    95 % interval and Welch's p (:func:`surprise_lib.analysis.compare`)."""
+    etas_t, etas_s = eta_grid_values(experiment)
+    per_run = _per_run(runs[runs.eta0_teacher == etas_t[2]], column) if len(runs) else None
+    rows = []
+    for s in etas_s[1:]:
+        if per_run is None:
+            break
+        a, b = per_run[per_run.eta0_student == s].value, per_run[per_run.eta0_student == 0].value
+        if len(a) < 2 or len(b) < 2:
+            continue
+        c = compare(a, b)
+        rows.append({"eta0_S": s, "arm": f"{c.mean_a:.1f} ± {c.std_a:.1f}",
+                     "eta0_S = 0": f"{c.mean_b:.1f} ± {c.std_b:.1f}",
+                     "difference": round(c.difference, 1), "95 % interval":
+                     f"[{c.low:.1f}, {c.high:.1f}]", "p (Welch)": round(c.p_value, 2)})  # fmt: skip
+    return pd.DataFrame(rows)
 
 
 def _heat_map(ax, finals: pd.DataFrame, experiment: str, cell, title: str, cmap: str) -> None:
@@ -90,14 +146,15 @@ def _heat_map(ax, finals: pd.DataFrame, experiment: str, cell, title: str, cmap:
     ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="black", lw=2.5))
     ax.set_xticks(range(len(etas_s)), [f"{v:g}" for v in etas_s], fontsize=8)
     ax.set_yticks(range(len(etas_t)), [f"{v:g}" for v in etas_t], fontsize=8)
-    ax.set(xlabel="η0_S (Student surprise weight)", ylabel="η0_T (Teacher surprise weight)")
+    ax.set(xlabel="η0_S (Student's surprise weight)", ylabel="η0_T (Teacher's surprise weight)")
     ax.set_title(title)
     ax.grid(False)
 
 
 def _top(experiment: str) -> float:
-    """The best return of a task's episode, the heat maps' upper colour limit."""
-    return 100.0 if "mountaincar" in experiment else 200.0
+    """The best return of a task's episode (MountainCar's flag is worth 100; a
+    cart-pole earns 1 per upright step), the heat maps' upper colour limit."""
+    return 100.0 if EXPERIMENTS[experiment].env_id == MOUNTAINCAR else float(EPISODE_STEPS)
 
 
 def cell_figure(runs: pd.DataFrame, experiment: str, cell: tuple[float, float]) -> plt.Figure:
@@ -109,7 +166,9 @@ def cell_figure(runs: pd.DataFrame, experiment: str, cell: tuple[float, float]) 
         raise ValueError(
             f"cell {cell} is not on {experiment}'s grid (eta0_T in {etas_t}, eta0_S in {etas_s})"
         )
-    fig, axes = plt.subplots(1, 3, figsize=(13.5, 3.6), width_ratios=(1.25, 1, 1))
+    fig = plt.figure(figsize=(9.5, 7.0))
+    spec = fig.add_gridspec(2, 2, height_ratios=(1.0, 1.15))
+    axes = [fig.add_subplot(spec[0, :]), fig.add_subplot(spec[1, 0]), fig.add_subplot(spec[1, 1])]
     rows = runs[(runs.eta0_teacher == cell[0]) & (runs.eta0_student == cell[1])]
     if rows.empty:
         axes[0].text(0.5, 0.5, "not run yet", ha="center", va="center", transform=axes[0].transAxes)
@@ -127,7 +186,7 @@ def cell_figure(runs: pd.DataFrame, experiment: str, cell: tuple[float, float]) 
         (axes[1], "student_return", "Student", "Reds"),
         (axes[2], "teacher_return", "Teacher", "Blues"),
     ):
-        title = f"{who}'s final return (last {LAST} epochs)"
+        title = f"{who}'s final return, every cell"
         _heat_map(ax, final_returns(runs, column), experiment, cell, title, cmap)
     fig.tight_layout()
     return fig

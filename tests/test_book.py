@@ -39,6 +39,8 @@ HEADINGS = {
     "notebooks/08_identical_agents": "Identical Teacher and Student",
     "notebooks/09_heterogeneous_students": "Heterogeneous Students",
     "notebooks/10_what_the_teacher_shows": "What the Teacher shows",
+    "notebooks/11_weighing_surprises": "Weighing the two surprises",
+    "notebooks/12_scaling_out": "Scaling out",
 }
 
 # Anything a page would fetch from another host: scheme-relative or absolute URLs.
@@ -119,9 +121,8 @@ def test_widget_pages_load_the_local_widget_manager(book_html: Path) -> None:
         for path in book_html.rglob("*.html")
         if "application/vnd.jupyter.widget-state+json" in path.read_text(encoding="utf8")
     ]
-    if not pages:
-        # Until chapter 11's eta sliders exist; then this becomes a failure.
-        pytest.xfail("no page of the book embeds widgets yet (chapter 11's sliders will)")
+    names = [path.relative_to(book_html).as_posix() for path in pages]
+    assert "notebooks/11_weighing_surprises.html" in names, f"chapter 11 embeds no widgets: {names}"
     for path in pages:
         text = path.read_text(encoding="utf8")
         depth = "../" * (len(path.relative_to(book_html).parts) - 1)

@@ -31,6 +31,7 @@ CHROMIUM_ARGS = [
 ]
 INTRO = "book/intro.html"
 CHAPTER_1 = "notebooks/01_sparse_rewards.html"
+CHAPTER_11 = "notebooks/11_weighing_surprises.html"
 TIMEOUT_MS = 30_000
 IDLE_MS = 5_000
 LOCAL_SCHEMES = ("file:", "data:", "blob:", "about:")
@@ -97,6 +98,7 @@ def open_page(browser, book_html: Path):
         assert path.exists(), f"{relative} was not built"
         page = context.new_page()
         page.on("pageerror", lambda error: traffic.errors.append(str(error)))
+        page.on("console", lambda m: traffic.errors.append(m.text) if m.type == "error" else None)
         page.set_default_timeout(TIMEOUT_MS)
         page.goto(path.as_uri(), wait_until="load")
         # Let scripts started by the load (MathJax, widgets) fetch what they need.
@@ -187,9 +189,7 @@ def test_embedded_widgets_render(open_page, book_html: Path) -> None:
         for path in book_html.rglob("*.html")
         if "application/vnd.jupyter.widget-state+json" in path.read_text(encoding="utf8")
     )
-    if not pages:
-        # Until chapter 11's eta sliders exist; then this becomes a failure.
-        pytest.xfail("no page of the book embeds widgets yet (chapter 11's sliders will)")
+    assert CHAPTER_11 in pages, f"chapter 11's sliders embed no widget state; pages: {pages}"
     opener, traffic = open_page
     for relative in pages:
         page = opener(relative)
@@ -203,3 +203,49 @@ def test_embedded_widgets_render(open_page, book_html: Path) -> None:
         )
         errors = page.locator(".jupyter-widgets-error-widget, .widget-error")
         assert errors.count() == 0, f"{relative}: a widget failed to render"
+
+
+def _shown(page) -> tuple[str, str]:
+    """The caption and image source of the grid cell the sliders show."""
+    caption = page.locator(".widget-html:visible", has_text="η0_T =").first.inner_text()
+    image = page.locator(".widget-image:visible").first.get_attribute("src")
+    return caption, image
+
+
+def _step(page, slider_index: int, key: str) -> None:
+    """Move one visible slider a step with the keyboard, as a reader would."""
+    handle = page.locator(".widget-slider:visible .noUi-handle").nth(slider_index)
+    handle.focus()
+    handle.press(key)
+
+
+def test_chapter_11_sliders_change_the_shown_cell(open_page) -> None:
+    """The eta sliders work offline: each one, and the experiment selector,
+    changes the curves and the marked cell that the page shows."""
+    opener, traffic = open_page
+    page = opener(CHAPTER_11)
+    page.wait_for_selector(".widget-slider:visible .noUi-handle")
+    assert page.locator(".widget-slider:visible").count() == 2
+    caption, image = _shown(page)
+    assert caption.startswith("mountaincar-power: η0_T = 0.01, η0_S = 0.05"), caption
+    for slider, key, expected in ((0, "ArrowRight", "η0_T = 0.03, η0_S = 0.05"),
+                                  (1, "ArrowLeft", "η0_T = 0.03, η0_S = 0.005")):  # fmt: skip
+        _step(page, slider, key)
+        page.wait_for_function(
+            "want => [...document.querySelectorAll('.widget-html')].some("
+            "e => e.offsetParent !== null && e.innerText.includes(want))",
+            arg=expected,
+        )
+        new_caption, new_image = _shown(page)
+        assert expected in new_caption and new_image != image, (slider, new_caption)
+        image = new_image
+    page.locator(".widget-dropdown:visible select").first.select_option("cartpole-xlimit")
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('.widget-html')].some("
+        "e => e.offsetParent !== null && e.innerText.startsWith('cartpole-xlimit'))"
+    )
+    caption, new_image = _shown(page)
+    assert caption.startswith("cartpole-xlimit: η0_T = 0.005, η0_S = 0.005"), caption
+    assert new_image != image
+    readouts = page.locator(".widget-slider:visible .widget-readout")
+    assert [readouts.nth(i).inner_text() for i in range(2)] == ["0.005", "0.005"]

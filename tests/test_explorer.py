@@ -22,7 +22,8 @@ from surprise_lib.teaching import TeachingConfig, run
 torch.set_num_threads(1)
 EXPERIMENT = "mountaincar-power"
 ETAS_T, ETAS_S = eta_grid_values(EXPERIMENT)
-CELLS = [(ETAS_T[2], ETAS_S[2]), (ETAS_T[0], ETAS_S[4])]  # the paper's cell and a corner
+# The paper's cell, the surprise maximiser's beside it, and a corner.
+CELLS = [(ETAS_T[2], ETAS_S[2]), (ETAS_T[2], 0.0), (ETAS_T[0], ETAS_S[4])]
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +46,14 @@ def test_grid_runs_reads_only_grid_cells_and_their_weights(grid_root: Path) -> N
     runs = weights.grid_runs(grid_root, EXPERIMENT)
     assert set(zip(runs.eta0_teacher, runs.eta0_student, strict=True)) == set(CELLS)
     assert len(runs) == len(CELLS) * 2 * 3  # cells x seeds x epochs
+    assert all((grid_root / r / "manifest.json").is_file() for r in runs.run.unique())
     assert weights.grid_runs(grid_root, "cartpole-xlimit").empty  # nothing run yet
+
+
+def test_grid_runs_of_a_task_with_only_other_runs_is_empty(tmp_path: Path) -> None:
+    spec = Sweep("one", (EXPERIMENT,), ("ours",), (0,), base={"epochs": 1, "batch_size": 200})
+    assert execute(spec.runs()[0], tmp_path).status == "done"
+    assert weights.grid_runs(tmp_path, EXPERIMENT).empty
     with pytest.raises(ValueError, match="experiment"):
         weights.grid_runs(grid_root, "mountaincar-powr")
 
@@ -61,6 +69,28 @@ def test_final_returns_are_the_seed_mean_of_each_runs_last_epochs(grid_root: Pat
         assert finals.loc[(t, s), "std"] == pytest.approx(values.std(), nan_ok=True)
         assert finals.loc[(t, s), "seeds"] == 2
     assert weights.final_returns(runs.iloc[:0], "student_return").empty
+
+
+def test_tables_of_the_grid(grid_root: Path) -> None:
+    runs = weights.grid_runs(grid_root, EXPERIMENT)
+    finals = weights.final_returns(runs, "teacher_return")
+    table = weights.final_table(runs, "teacher_return")
+    assert table.loc[ETAS_T[2], ETAS_S[2]] == pytest.approx(finals.loc[CELLS[0], "mean"])
+    assert math.isnan(table.loc[ETAS_T[0], ETAS_S[2]])  # a cell not run
+    goals = weights.goal_table(runs)
+    by_seed = per_seed(runs, "teacher_return", weights.LAST)
+    label = f"eta0_teacher={ETAS_T[2]:g},eta0_student={ETAS_S[2]:g}"
+    assert goals.loc[ETAS_T[2], ETAS_S[2]] == (by_seed.xs(label, level="variant") > 0).sum()
+    row = weights.along_student_weight(runs, EXPERIMENT)
+    assert list(row.eta0_S) == [ETAS_S[2]]  # the only nonzero weight run at the paper's eta0_T
+    zero = by_seed.xs(f"eta0_teacher={ETAS_T[2]:g},eta0_student=0", level="variant")
+    expected = per_seed(runs, "student_return", weights.LAST)
+    diff = (
+        expected.xs(label, level="variant").mean()
+        - expected.xs(f"eta0_teacher={ETAS_T[2]:g},eta0_student=0", level="variant").mean()
+    )
+    assert row.difference.iloc[0] == pytest.approx(diff, abs=0.05) and len(zero) == 2
+    assert weights.along_student_weight(runs.iloc[:0], EXPERIMENT).empty
 
 
 def test_cell_figure_refuses_a_cell_off_the_grid(grid_root: Path) -> None:

@@ -176,6 +176,8 @@ def test_checkpoint_of_another_config_is_refused(tmp_path: Path) -> None:
     (run_dir / "checkpoint.pt").write_bytes(b"\x00garbage")
     assert "cannot be read" in execute(s, tmp_path).message
     assert execute(s, tmp_path, RunOptions(restart=True)).status == "done"
+    # restart discards only what another configuration left: this run is kept.
+    assert execute(s, tmp_path, RunOptions(restart=True)).status == "skipped"
 
 
 def test_a_folder_of_another_configuration_is_refused(tmp_path: Path) -> None:
@@ -313,6 +315,11 @@ def test_named_sweeps_expand_and_share_folders() -> None:
         assert len(cells) == 25 and (paper.eta0_teacher, paper.eta0_student) in cells
         assert (0.0, 0.0) in cells and (10 * paper.eta0_teacher, 10 * paper.eta0_student) in cells
     assert all(s.config.dynamics.fast and not s.config.teacher.trpo.fast for s in grid)
+    # No two named sweeps put different configurations in one folder.
+    by_path: dict[Path, TeachingConfig] = {}
+    for name in ("fig1", "fig2", "fig3", "fig4", "model-fidelity", "eta-grid", "smoke"):
+        for spec in load_sweep(name).runs():
+            assert by_path.setdefault(spec.path, spec.config) == spec.config, (name, spec.path)
     with pytest.raises(ValueError, match="sweep must be one of"):
         load_sweep("fig9")
     with pytest.raises(ValueError, match="experiment"):
