@@ -51,6 +51,8 @@ CHROMIUM_ARGS = [
 # The shortest chapter: it uses only the environments, and its exercises'
 # solutions are MyST dropdowns.
 CHAPTER = "01_sparse_rewards.ipynb"
+# The chapter with the live control of the two surprise weights.
+WEIGHTS_CHAPTER = "11_weighing_surprises.ipynb"
 MIN_FIGURES = 3
 DROPDOWN = re.compile(r"```\{admonition\}[ \t]*(.+)\n:class: dropdown\n+(.+)")
 EQUATION_LABEL = re.compile(r"\$\$[ \t]*\(([\w-]+)\)")
@@ -212,6 +214,8 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
         ignore=shutil.ignore_patterns(".ipynb_checkpoints", "__pycache__", "_build"),
     )
     _widget_notebook(root / WIDGETS)
+    # The chapters read the committed results from ../results.
+    shutil.copytree(REPO / "results", tmp / "results")
     _write_settings(tmp / "settings")
     port, token = _free_port(), secrets.token_hex(16)
     env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
@@ -469,3 +473,56 @@ def test_widgets_display_in_lab(open_notebook, lab: Lab) -> None:
     assert "Error displaying widget" not in output.inner_text(), output.inner_text()
     assert output.locator(".jupyter-widgets.widget-hprogress").count() == 1, "no tqdm bar"
     assert "epochs" in output.inner_text()
+
+
+def _live_field(output, label: str):
+    """The input box of the live control's field called ``label``."""
+    field = output.locator(".widget-inline-hbox", has=output.page.locator("label", has_text=label))
+    return field.locator("input").first
+
+
+def test_live_control_trains_in_lab(open_notebook, lab: Lab) -> None:
+    """Chapter 11's live control, in JupyterLab: a bad weight is refused with
+    the library's message; a short run trains, with its progress and curves."""
+    page = open_notebook(WEIGHTS_CHAPTER)
+    # Its kernel has started and settled: a Run All sent earlier can meet a
+    # dialog of the starting session.
+    page.wait_for_selector(IDLE, timeout=60_000)
+    page.wait_for_timeout(3000)
+    if page.locator(".jp-Dialog").count():
+        fail_with_screenshot(page, lab, f"a dialog: {page.locator('.jp-Dialog').inner_text()!r}")
+    saved = run_all(page, lab, WEIGHTS_CHAPTER)
+    assert not error_outputs(saved), error_outputs(saved)
+    button = page.locator(".jp-OutputArea .widget-button", has_text="run")
+    try:
+        button.wait_for()
+    except PlaywrightTimeout:
+        fail_with_screenshot(page, lab, "the live control was not drawn")
+    control = page.locator(
+        ".jp-OutputArea-output", has=page.locator(".widget-button", has_text="run")
+    )
+    control.scroll_into_view_if_needed()
+    message = control.locator(".widget-html").first
+
+    _live_field(control, "η0_S").fill("-1")
+    _live_field(control, "η0_S").press("Enter")
+    button.click()
+    try:
+        message.get_by_text("eta0_student must be a finite number >= 0").wait_for()
+    except PlaywrightTimeout:
+        fail_with_screenshot(page, lab, f"no refusal; the control reads {message.inner_text()!r}")
+
+    _live_field(control, "η0_S").fill("0.5")
+    _live_field(control, "η0_S").press("Enter")
+    _live_field(control, "epochs").fill("3")
+    _live_field(control, "epochs").press("Enter")
+    button.click()
+    try:
+        message.get_by_text("done: Student").wait_for(timeout=RUN_TIMEOUT_MS)
+    except PlaywrightTimeout:
+        fail_with_screenshot(page, lab, f"the run did not finish: {message.inner_text()!r}")
+    assert control.locator(".widget-hprogress").count() == 1
+    assert control.locator(".widget-hprogress").inner_text().strip().startswith("epoch 3")
+    image = control.locator("img.widget-image, .widget-image img, img").first
+    width = image.evaluate("img => img.decode().then(() => img.naturalWidth, () => 0)")
+    assert width > 0, "the live curves were not drawn"
