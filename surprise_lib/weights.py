@@ -35,6 +35,7 @@ __all__ = [
     "goal_table",
     "grid_runs",
     "png",
+    "pooled",
 ]
 
 # A grid variant's folder name, as the eta-grid sweep writes it.
@@ -103,6 +104,27 @@ def goal_table(runs: pd.DataFrame, column: str = "teacher_return") -> pd.DataFra
     per_run = _per_run(runs, column)
     reached = per_run.assign(value=per_run.value > 0)
     return reached.groupby(["eta0_teacher", "eta0_student"]).value.sum().unstack("eta0_student")
+
+
+def pooled(runs: pd.DataFrame, by: str = "eta0_student") -> pd.DataFrame:
+    """Every run of the grid grouped by one weight (``by``), pooling the other:
+    per value, the number of runs, how many Teachers earned the goal (final
+    return above 0), and the mean ± std of the final Teacher and Student
+    returns. Pooling trades the other weight's effect for more seeds."""
+    checks.one_of("by", by, ("eta0_teacher", "eta0_student"))
+    if runs.empty:
+        return pd.DataFrame()
+    teacher, student = _per_run(runs, "teacher_return"), _per_run(runs, "student_return")
+    both = teacher.assign(student=student.value.to_numpy(), teacher=teacher.value)
+    groups = both.groupby(by)
+    return pd.DataFrame({
+        "runs": groups.size(),
+        "Teachers at the goal": groups.teacher.apply(lambda v: int((v > 0).sum())),
+        "Teacher": groups.teacher.mean().round(1).astype(str) + " ± "
+        + groups.teacher.std().round(1).astype(str),
+        "Student": groups.student.mean().round(1).astype(str) + " ± "
+        + groups.student.std().round(1).astype(str),
+    })  # fmt: skip
 
 
 def along_student_weight(

@@ -91,6 +91,13 @@ def test_tables_of_the_grid(grid_root: Path) -> None:
     )
     assert row.difference.iloc[0] == pytest.approx(diff, abs=0.05) and len(zero) == 2
     assert weights.along_student_weight(runs.iloc[:0], EXPERIMENT).empty
+    by_weight = weights.pooled(runs, "eta0_teacher")
+    assert by_weight.loc[ETAS_T[2], "runs"] == 4  # two cells of two seeds at the paper's eta0_T
+    at_paper = by_seed[by_seed.index.get_level_values("variant").str.startswith(
+        f"eta0_teacher={ETAS_T[2]:g},")]  # fmt: skip
+    assert by_weight.loc[ETAS_T[2], "Teachers at the goal"] == (at_paper > 0).sum()
+    with pytest.raises(ValueError, match="by"):
+        weights.pooled(runs, "eta0")
 
 
 def test_cell_figure_refuses_a_cell_off_the_grid(grid_root: Path) -> None:
