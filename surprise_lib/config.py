@@ -43,7 +43,7 @@ PAPER_SETTINGS = {
     HALFCHEETAH: PaperSettings(5000, 1000, 0.001, 0.001, 256),
 }
 
-EnvKwargs = dict[str, float | None]
+EnvKwargs = dict[str, bool | float | None]  # bool first: True is not 1.0
 # The choices of the command line's --experiment, from the one table.
 Experiment = Literal[tuple(EXPERIMENTS)]
 

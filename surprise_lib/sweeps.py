@@ -157,6 +157,9 @@ def estimate_seconds(config: TeachingConfig) -> float:
 CLASSIC_SEEDS = tuple(range(10))
 CHEETAH_SEEDS = tuple(range(5))
 _SEEDS = {"halfcheetah": CHEETAH_SEEDS, "halfcheetah-headangle": CHEETAH_SEEDS}
+# The authors' upright test for the cart-pole (Fidelity page), for both agents.
+_RAW_ANGLE = {"teacher_env_kwargs": {"raw_angle": True}, "student_env_kwargs": {"raw_angle": True}}
+
 # The eta grid: each weight at 0 and at 0.1, 1, 3 and 10 times the paper's
 # value for the task, so the paper's cell is on the grid and the grid spans it
 # by an order of magnitude either way.
@@ -231,6 +234,14 @@ SWEEPS: dict[str, Sweep] = {
             variants=(Variant(), Variant("book-model", {"dynamics": BOOK_MODEL.to_dict()})),
             snapshots={"mountaincar-power": (0, 100, 200)},
             description="the authors' dynamics model against the book's sharper one",
+        ),
+        Sweep(
+            "cartpole-angle",
+            ("cartpole",),
+            ("ours", "surprise", "trpo"),
+            CLASSIC_SEEDS,
+            variants=(Variant(), Variant("raw-angle", _RAW_ANGLE)),
+            description="the cart-pole's upright test on the wrapped angle against the raw one",
         ),
         Sweep(
             "eta-grid",

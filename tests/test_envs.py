@@ -403,3 +403,30 @@ def test_batched_env_rejects_bad_actions_and_step_before_reset():
         gym.make_vec(
             CARTPOLE, num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="later"
         )
+
+
+def test_cartpole_raw_angle_changes_only_what_counts_as_upright():
+    """raw_angle=True (the authors' test): the same physics and observations,
+    but a pole upright after a turn the other way (angle -2 pi) earns nothing."""
+    wrapped = gym.make(CARTPOLE, raw_angle=False).unwrapped
+    raw = gym.make(CARTPOLE, raw_angle=True).unwrapped
+    obs_w, _ = wrapped.reset(seed=4)
+    obs_r, _ = raw.reset(seed=4)
+    np.testing.assert_array_equal(obs_w, obs_r)  # the same pose: pi and -pi
+    assert -np.pi - 0.05 <= raw.state[2] <= -np.pi + 0.05
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        action = int(rng.integers(2))
+        step_w, step_r = wrapped.step(action), raw.step(action)
+        np.testing.assert_allclose(step_w[0], step_r[0], atol=1e-5)
+        assert step_w[2] == step_r[2]  # termination: the cart's position only
+    # Upright after swinging up the other way, and after one full turn.
+    for theta, expected in ((0.05, 1.0), (-2 * np.pi + 0.05, 0.0), (2 * np.pi - 0.05, 0.0)):
+        state = np.array([[0.0, 0.0, theta, 0.0]])
+        _, r_raw, _ = cartpole_step(state, np.array([1]), 0.1, 3.6, raw_angle=True)
+        _, r_wrapped, _ = cartpole_step(state, np.array([1]), 0.1, 3.6)
+        assert (r_raw[0], r_wrapped[0]) == (expected, 1.0), theta
+    vector = CartPoleSwingUpVectorEnv(2, raw_angle=True)
+    assert vector.raw_angle
+    with pytest.raises(ValueError, match="raw_angle must be True or False, got 1"):
+        gym.make(CARTPOLE, raw_angle=1)

@@ -25,7 +25,7 @@ from surprise_lib.config import PAPER_SETTINGS
 from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.runner import RunOptions, execute, run_all
-from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, RunSpec, Sweep, load_sweep
+from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, SWEEPS, RunSpec, Sweep, load_sweep
 from surprise_lib.teaching import TeachingConfig, run
 
 torch.set_num_threads(1)
@@ -317,7 +317,7 @@ def test_named_sweeps_expand_and_share_folders() -> None:
     assert all(s.config.dynamics.fast and not s.config.teacher.trpo.fast for s in grid)
     # No two named sweeps put different configurations in one folder.
     by_path: dict[Path, TeachingConfig] = {}
-    for name in ("fig1", "fig2", "fig3", "fig4", "model-fidelity", "eta-grid", "smoke"):
+    for name in SWEEPS:
         for spec in load_sweep(name).runs():
             assert by_path.setdefault(spec.path, spec.config) == spec.config, (name, spec.path)
     with pytest.raises(ValueError, match="sweep must be one of"):

@@ -11,6 +11,11 @@ differ from ``CartPole-v1``:
 - The reward is sparse: 1 on every step where the pole is within 12 degrees of
   upright and the cart is on its track, else 0.
 
+``raw_angle=True`` tests "upright" as the authors' code does, on the angle
+never wrapped (it starts at -pi), so only a pole within 12 degrees of angle 0
+counts: one swung up the other way (-2 pi), or turned over a full time
+since, does not. The physics and observations are the same either way.
+
 Knobs. ``x_limit`` is the half-length of the track (the paper's Teacher has
 3.6 m, its Student 2.4 m). ``pole_mass`` changes the pole's mass; the total
 mass and the mass-length product are recomputed from it, so the physics stay
@@ -41,10 +46,11 @@ CART_MASS = 1.0
 HALF_LENGTH = 0.5
 FORCE_MAG = 10.0
 TAU = 0.02
-UPRIGHT_COS = math.cos(12 * 2 * math.pi / 360)  # within 12 degrees of upright
+UPRIGHT_RAD = 12 * 2 * math.pi / 360  # within 12 degrees of upright
+UPRIGHT_COS = math.cos(UPRIGHT_RAD)
 DEFAULT_X_LIMIT = 3.6
 DEFAULT_POLE_MASS = 0.1
-_KWARGS = ("x_limit", "pole_mass", "render_mode")
+_KWARGS = ("x_limit", "pole_mass", "raw_angle", "render_mode")
 
 OBSERVATION_SPACE = spaces.Box(
     low=np.array([-np.inf, -np.inf, -1.0, -1.0, -np.inf], dtype=np.float32),
@@ -60,7 +66,11 @@ def wrap_angle(theta: np.ndarray) -> np.ndarray:
 
 
 def cartpole_step(
-    state: np.ndarray, action: np.ndarray, pole_mass: float, x_limit: float
+    state: np.ndarray,
+    action: np.ndarray,
+    pole_mass: float,
+    x_limit: float,
+    raw_angle: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Advance N cart-poles one Euler step.
 
@@ -69,9 +79,10 @@ def cartpole_step(
         action: (N,) integers, 1 pushes right, 0 pushes left.
         pole_mass: pole mass in kg; total mass and mass-length follow from it.
         x_limit: half-length of the track in metres.
+        raw_angle: keep the angle unwrapped and reward only |angle| <= 12 degrees.
 
     Returns:
-        ``(next_state, reward, terminated)`` with the angle wrapped.
+        ``(next_state, reward, terminated)``, the angle wrapped unless ``raw_angle``.
     """
     x, x_dot, theta, theta_dot = state.T
     total_mass = CART_MASS + pole_mass
@@ -86,10 +97,14 @@ def cartpole_step(
     new = np.empty_like(state)
     new[:, 0] = x + TAU * x_dot
     new[:, 1] = x_dot + TAU * x_acc
-    new[:, 2] = wrap_angle(theta + TAU * theta_dot)
+    new[:, 2] = theta + TAU * theta_dot
     new[:, 3] = theta_dot + TAU * theta_acc
     on_track = np.abs(new[:, 0]) <= x_limit
-    upright = np.cos(new[:, 2]) >= UPRIGHT_COS
+    if raw_angle:
+        upright = np.abs(new[:, 2]) <= UPRIGHT_RAD
+    else:
+        new[:, 2] = wrap_angle(new[:, 2])
+        upright = np.cos(new[:, 2]) >= UPRIGHT_COS
     reward = (on_track & upright).astype(np.float64)
     return new, reward, ~on_track
 
@@ -100,10 +115,17 @@ def observe(state: np.ndarray) -> np.ndarray:
     return np.stack([x, x_dot, np.cos(theta), np.sin(theta), theta_dot], axis=1).astype(np.float32)
 
 
-def _start_state(rng: np.random.Generator) -> np.ndarray:
+def _start_state(rng: np.random.Generator, raw_angle: bool = False) -> np.ndarray:
+    """The pole hanging down: angle pi (wrapped) or -pi (raw), the same pose."""
     state = rng.uniform(low=-0.05, high=0.05, size=(4,))
-    state[2] = wrap_angle(state[2] + np.pi)
+    state[2] = state[2] - np.pi if raw_angle else wrap_angle(state[2] + np.pi)
     return state
+
+
+def _check_raw_angle(raw_angle: Any) -> bool:
+    if not isinstance(raw_angle, bool | np.bool_):
+        raise ValueError(f"raw_angle must be True or False, got {raw_angle!r}")
+    return bool(raw_angle)
 
 
 class CartPoleSwingUpEnv(CartPoleEnv):
@@ -113,6 +135,8 @@ class CartPoleSwingUpEnv(CartPoleEnv):
     Args:
         x_limit: half-length of the track in metres, > 0 (default 3.6).
         pole_mass: pole mass in kg, > 0 (default 0.1).
+        raw_angle: test "upright" on the unwrapped angle, as the authors'
+            code does (default False: on the wrapped angle).
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
@@ -122,12 +146,14 @@ class CartPoleSwingUpEnv(CartPoleEnv):
         self,
         x_limit: float = DEFAULT_X_LIMIT,
         pole_mass: float = DEFAULT_POLE_MASS,
+        raw_angle: bool = False,
         render_mode: str | None = None,
         **unknown,
     ) -> None:
         no_unknown("CartPoleSwingUp", unknown, _KWARGS)
         x_limit = positive("x_limit", x_limit)
         pole_mass = positive("pole_mass", pole_mass)
+        self.raw_angle = _check_raw_angle(raw_angle)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         super().__init__(render_mode=render_mode)
@@ -141,7 +167,7 @@ class CartPoleSwingUpEnv(CartPoleEnv):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super(CartPoleEnv, self).reset(seed=seed)
-        self.state = _start_state(self.np_random)
+        self.state = _start_state(self.np_random, self.raw_angle)
         return observe(self.state[None])[0], {}
 
     def step(self, action):
@@ -150,7 +176,11 @@ class CartPoleSwingUpEnv(CartPoleEnv):
         if self.state is None:
             raise RuntimeError("call reset() before step()")
         new, reward, terminated = cartpole_step(
-            np.asarray(self.state)[None], np.asarray([action]), self.masspole, self.x_limit
+            np.asarray(self.state)[None],
+            np.asarray([action]),
+            self.masspole,
+            self.x_limit,
+            self.raw_angle,
         )
         self.state = new[0]
         return observe(new)[0], float(reward[0]), bool(terminated[0]), False, {}
@@ -166,6 +196,7 @@ class CartPoleSwingUpVectorEnv(BatchedClassicEnv):
         num_envs: int,
         x_limit: float = DEFAULT_X_LIMIT,
         pole_mass: float = DEFAULT_POLE_MASS,
+        raw_angle: bool = False,
         max_episode_steps: int | None = 500,
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
@@ -181,6 +212,7 @@ class CartPoleSwingUpVectorEnv(BatchedClassicEnv):
             )
         self.x_limit = positive("x_limit", x_limit)
         self.pole_mass = positive("pole_mass", pole_mass)
+        self.raw_angle = _check_raw_angle(raw_angle)
         super().__init__(
             num_envs, OBSERVATION_SPACE, ACTION_SPACE, max_episode_steps, autoreset_mode
         )
@@ -197,11 +229,11 @@ class CartPoleSwingUpVectorEnv(BatchedClassicEnv):
 
     def _reset_rows(self, rows, rngs) -> None:
         for i, rng in zip(rows, rngs, strict=True):
-            self._state[i] = _start_state(rng)
+            self._state[i] = _start_state(rng, self.raw_angle)
 
     def _advance(self, actions, rows):
         new, reward, terminated = cartpole_step(
-            self._state[rows], actions, self.pole_mass, self.x_limit
+            self._state[rows], actions, self.pole_mass, self.x_limit, self.raw_angle
         )
         self._state[rows] = new
         return reward, terminated
