@@ -12,8 +12,9 @@ per second (the Teacher's steps; the full loop also steps a Student) of
   (d) raw environment stepping with a random policy (one gymnasium env, and
       our batched env with as many copies as the training loop uses)
 
-and prints the table with the ratios (a)/(c) and (b)/(c). On HalfCheetah it
-also reports the share of (a)'s wall time spent inside MuJoCo's step. With
+and prints the table with the ratios (a)/(c) and (b)/(c) and the share of
+(a)'s and (b)'s wall time spent inside the environments' step (for (b), both
+agents' environments). With
 ``--memory`` it also runs each task long enough to fill the dynamics replay
 and reports the peak resident memory of that process.
 
@@ -168,11 +169,12 @@ def main() -> None:
     for task in args.tasks:
         epochs = max(2, args.epochs // 4) if task == "halfcheetah" else args.epochs
         a, mujoco_share = ours(task, "trpo", epochs, args.fast)
-        b, _ = ours(task, "ours", epochs, args.fast)
+        b, loop_share = ours(task, "ours", epochs, args.fast)
         c = sb3(task, epochs)
         d_single, d_batched = raw(task, 20_000)
         results[task] = dict(a=a, b=b, c=c, d_single=d_single, d_batched=d_batched,
-                             a_over_c=a / c, b_over_c=b / c, mujoco_share=mujoco_share)  # fmt: skip
+                             a_over_c=a / c, b_over_c=b / c, mujoco_share=mujoco_share,
+                             loop_share=loop_share)  # fmt: skip
         if args.memory:
             fill = 25 if task == "halfcheetah" else 110  # enough epochs to fill a 100k replay
             results[task]["peak_rss_mib"] = peak_memory(task, fill)
@@ -193,6 +195,7 @@ def main() -> None:
         ("(a)/(c)", "a_over_c"),
         ("(b)/(c)", "b_over_c"),
         ("share of (a) inside env.step", "mujoco_share"),
+        ("share of (b) inside env.step", "loop_share"),
     ]
     if args.memory:
         rows.append(("peak RSS of a run (MiB)", "peak_rss_mib"))
@@ -202,7 +205,7 @@ def main() -> None:
             value = results[task].get(key, float("nan"))
             if key.endswith("over_c"):
                 cells.append(f"{value:13.2f}x")
-            elif key == "mujoco_share":
+            elif key.endswith("_share"):
                 cells.append(f"{value:13.0%} ")
             elif np.isnan(value):
                 cells.append(f"{'-':>13s} ")
