@@ -32,7 +32,12 @@ import pandas as pd
 from surprise_lib import checks, plots
 from surprise_lib.config import TeachingConfig
 from surprise_lib.envs import EXPERIMENTS
-from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, estimate_seconds, eta_grid_values
+from surprise_lib.sweeps import (
+    ETA_GRID_EXPERIMENTS,
+    ETA_MULTIPLIERS,
+    estimate_seconds,
+    eta_grid_values,
+)
 from surprise_lib.teaching import TeachingLoop
 from surprise_lib.weights import LAST, cell_figure, final_returns, grid_runs, png
 
@@ -42,9 +47,8 @@ __all__ = ["LIVE_LIMIT_SECONDS", "grid_explorer", "live_config", "live_control",
 LIVE_LIMIT_SECONDS = 60.0
 
 
-def _caption(runs: pd.DataFrame, experiment: str, cell: tuple[float, float]) -> str:
-    student = final_returns(runs, "student_return")
-    teacher = final_returns(runs, "teacher_return")
+def _caption(finals: dict[str, pd.DataFrame], experiment: str, cell: tuple[float, float]) -> str:
+    student, teacher = finals["student_return"], finals["teacher_return"]
     head = f"<b>{experiment}</b>: η0_T = {cell[0]:g}, η0_S = {cell[1]:g}"
     if cell not in student.index:
         return f"{head}: not run yet"
@@ -57,7 +61,8 @@ def _caption(runs: pd.DataFrame, experiment: str, cell: tuple[float, float]) -> 
 
 def _experiment_panel(runs: pd.DataFrame, experiment: str) -> w.VBox:
     etas_t, etas_s = eta_grid_values(experiment)
-    start = (etas_t.index(etas_t[2]), etas_s.index(etas_s[2]))  # the paper's cell
+    start = (ETA_MULTIPLIERS.index(1.0),) * 2  # the paper's cell
+    finals = {c: final_returns(runs, c) for c in ("student_return", "teacher_return")}
     slider_t = w.SelectionSlider(options=[(f"{v:g}", v) for v in etas_t], index=start[0],
                                  description="η0_T", continuous_update=True)  # fmt: skip
     slider_s = w.SelectionSlider(options=[(f"{v:g}", v) for v in etas_s], index=start[1],
@@ -65,8 +70,9 @@ def _experiment_panel(runs: pd.DataFrame, experiment: str) -> w.VBox:
     rows = []
     for t in etas_t:
         cells = [
-            w.VBox([w.HTML(_caption(runs, experiment, (t, s))),
-                    w.Image(value=png(cell_figure(runs, experiment, (t, s))), format="png")])
+            w.VBox([w.HTML(_caption(finals, experiment, (t, s))),
+                    w.Image(value=png(cell_figure(runs, experiment, (t, s), finals)),
+                            format="png")])
             for s in etas_s
         ]  # fmt: skip
         row = w.Stack(cells, selected_index=start[1])

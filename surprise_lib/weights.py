@@ -179,15 +179,24 @@ def _top(experiment: str) -> float:
     return 100.0 if EXPERIMENTS[experiment].env_id == MOUNTAINCAR else float(EPISODE_STEPS)
 
 
-def cell_figure(runs: pd.DataFrame, experiment: str, cell: tuple[float, float]) -> plt.Figure:
+def cell_figure(
+    runs: pd.DataFrame,
+    experiment: str,
+    cell: tuple[float, float],
+    finals: dict[str, pd.DataFrame] | None = None,
+) -> plt.Figure:
     """One grid cell: its Teacher and Student learning curves (mean ± std over
     seeds), beside heat maps of the final Student and Teacher returns over
-    the whole grid with ``cell`` (eta0_T, eta0_S) outlined."""
+    the whole grid with ``cell`` (eta0_T, eta0_S) outlined.
+
+    ``finals`` (:func:`final_returns` of ``runs`` by column) saves recomputing
+    them when drawing every cell of one grid."""
     etas_t, etas_s = eta_grid_values(experiment)
     if cell[0] not in etas_t or cell[1] not in etas_s:
         raise ValueError(
             f"cell {cell} is not on {experiment}'s grid (eta0_T in {etas_t}, eta0_S in {etas_s})"
         )
+    finals = finals or {c: final_returns(runs, c) for c in ("student_return", "teacher_return")}
     fig = plt.figure(figsize=(9.5, 7.0))
     spec = fig.add_gridspec(2, 2, height_ratios=(1.0, 1.15))
     axes = [fig.add_subplot(spec[0, :]), fig.add_subplot(spec[1, 0]), fig.add_subplot(spec[1, 1])]
@@ -209,7 +218,7 @@ def cell_figure(runs: pd.DataFrame, experiment: str, cell: tuple[float, float]) 
         (axes[2], "teacher_return", "Teacher", "Blues"),
     ):
         title = f"{who}'s final return, every cell"
-        _heat_map(ax, final_returns(runs, column), experiment, cell, title, cmap)
+        _heat_map(ax, finals[column], experiment, cell, title, cmap)
     fig.tight_layout()
     return fig
 
