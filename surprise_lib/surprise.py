@@ -22,9 +22,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch
-from torch.distributions import kl_divergence
+from torch.distributions import Independent, kl_divergence
 
-from surprise_lib import checks
+from surprise_lib import checks, transitions
 from surprise_lib.dynamics import GaussianDynamics
 
 __all__ = [
@@ -68,15 +68,22 @@ def student_surprise(
             is not a positive integer.
     """
     _check_same_spaces(teacher, student)
+    _check_n_samples(n_samples)
+    with torch.no_grad():
+        return _kl(teacher(obs, act), student(obs, act), n_samples)
+
+
+def _check_n_samples(n_samples: int | None) -> None:
     if n_samples is not None and not (checks.is_integer(n_samples) and n_samples >= 1):
         raise ValueError(f"n_samples must be None (exact KL) or an integer >= 1, got {n_samples!r}")
-    with torch.no_grad():
-        p_teacher = teacher(obs, act)
-        p_student = student(obs, act)
-        if n_samples is None:
-            return kl_divergence(p_teacher, p_student)
-        x = p_teacher.sample((int(n_samples),))  # (k, N, obs_dim)
-        return (p_teacher.log_prob(x) - p_student.log_prob(x)).mean(dim=0)
+
+
+def _kl(p_teacher: Independent, p_student: Independent, n_samples: int | None) -> torch.Tensor:
+    """The exact KL of two diagonal Gaussians, or its k-sample estimate."""
+    if n_samples is None:
+        return kl_divergence(p_teacher, p_student)
+    x = p_teacher.sample((int(n_samples),))  # (k, N, obs_dim)
+    return (p_teacher.log_prob(x) - p_student.log_prob(x)).mean(dim=0)
 
 
 def surprise_weight(eta0: float, extrinsic_rewards: Any, *, absolute: bool = False) -> float:
@@ -167,18 +174,23 @@ def shaped_reward(
         raise ValueError("student is None but eta_student is not 0; pass the Student's model")
     if student is not None:
         _check_same_spaces(teacher, student)
-    surprise_t = teacher_surprise(teacher, obs, act, next_obs)
-    if r_e.shape != surprise_t.shape:
-        raise ValueError(
-            f"extrinsic_rewards must have shape ({len(surprise_t)},), got {tuple(r_e.shape)}"
+        _check_n_samples(n_samples)
+    with torch.no_grad():
+        # One forward pass of the Teacher's model serves both surprises.
+        p_teacher = teacher(obs, act)
+        n = p_teacher.batch_shape[0]
+        surprise_t = -p_teacher.log_prob(
+            transitions.observations("next_obs", next_obs, teacher.obs_dim, n)
         )
-    if not torch.isfinite(r_e).all():
-        raise ValueError("extrinsic_rewards contains NaN or inf")
-    reward = r_e + eta_teacher * surprise_t
-    surprise_s = None
-    if student is not None:
-        surprise_s = student_surprise(teacher, student, obs, act, n_samples=n_samples)
-        reward = reward - eta_student * surprise_s
+        if r_e.shape != surprise_t.shape:
+            raise ValueError(f"extrinsic_rewards must have shape ({n},), got {tuple(r_e.shape)}")
+        if not torch.isfinite(r_e).all():
+            raise ValueError("extrinsic_rewards contains NaN or inf")
+        reward = r_e + eta_teacher * surprise_t
+        surprise_s = None
+        if student is not None:
+            surprise_s = _kl(p_teacher, student(obs, act), n_samples)
+            reward = reward - eta_student * surprise_s
     return ShapedReward(reward, r_e, surprise_t, surprise_s)
 
 

@@ -225,6 +225,41 @@ def test_shaped_reward_combines_the_terms(teacher, student):
     assert r_base.student_surprise is None
 
 
+def test_shaped_reward_runs_each_model_once(teacher, student):
+    """One forward pass of each model gives both surprises, bit for bit the same
+    as the two separate functions, in both the exact and the sampled KL."""
+    obs, act, next_obs = batch(64, seed=11)
+    r_e = torch.zeros(64)
+    calls = {"teacher": 0, "student": 0}
+    hooks = [
+        m.register_forward_hook(lambda *_, name=name: calls.__setitem__(name, calls[name] + 1))
+        for name, m in (("teacher", teacher), ("student", student))
+    ]
+    try:
+        for k in (None, 3):
+            calls.update(teacher=0, student=0)
+            torch.manual_seed(5)
+            r = surprise.shaped_reward(
+                teacher, student, obs, act, next_obs, r_e,
+                eta_teacher=0.01, eta_student=0.05, n_samples=k,
+            )  # fmt: skip
+            assert calls == {"teacher": 1, "student": 1}
+            torch.manual_seed(5)
+            kl = surprise.student_surprise(teacher, student, obs, act, n_samples=k)
+            assert torch.equal(r.student_surprise, kl)
+            assert torch.equal(
+                r.teacher_surprise, surprise.teacher_surprise(teacher, obs, act, next_obs)
+            )
+    finally:
+        for h in hooks:
+            h.remove()
+    with pytest.raises(ValueError, match="n_samples must be None"):
+        surprise.shaped_reward(
+            teacher, student, obs, act, next_obs, r_e,
+            eta_teacher=0.0, eta_student=0.0, n_samples=0,
+        )  # fmt: skip
+
+
 def test_shaped_reward_bad_input(teacher, student):
     """Negative weights, a missing Student with eta_S > 0, mismatched models and
     rewards of the wrong length raise ValueError."""
