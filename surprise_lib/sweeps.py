@@ -134,17 +134,21 @@ class Sweep:
         return specs
 
 
-# Teacher env steps per second of one run, measured with this library's
-# runner on a 2-core machine running two runs at once (the book's
-# "Reproducing every figure" page): only used to estimate a sweep's cost
-# before it runs. Keyed by (environment, whether a Student is trained).
+# Teacher env steps per second of one run on the default (autograd) path,
+# measured with this library's runner on a 2-core machine running two runs at
+# once: the median over the committed results' manifests (MountainCar 60 runs
+# with a Student and 20 without, cart-pole 80 and 30, HalfCheetah 2 with a
+# Student; no HalfCheetah run without a Student had finished, and one does
+# less work per epoch, so it gets the same speed). Only used to estimate a
+# sweep's cost before it runs. Keyed by (environment, whether a Student is
+# trained).
 MEASURED_STEPS_PER_SECOND = {
-    (MOUNTAINCAR, True): 2500.0,
-    (MOUNTAINCAR, False): 4000.0,
-    (CARTPOLE, True): 2500.0,
-    (CARTPOLE, False): 3000.0,
-    (HALFCHEETAH, True): 2000.0,
-    (HALFCHEETAH, False): 2000.0,
+    (MOUNTAINCAR, True): 2000.0,
+    (MOUNTAINCAR, False): 2250.0,
+    (CARTPOLE, True): 2550.0,
+    (CARTPOLE, False): 4350.0,
+    (HALFCHEETAH, True): 3550.0,
+    (HALFCHEETAH, False): 3550.0,
 }
 
 
