@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from loop_checks import assert_resumes_exactly
 from torch.distributions import kl_divergence
 from torch.nn.utils import parameters_to_vector
 
@@ -548,12 +549,9 @@ def test_the_fast_switch_chooses_the_path(monkeypatch):
 def test_fast_checkpoint_round_trip_is_bit_identical(method):
     """With every fast path on, four epochs straight equal two, a state_dict round
     trip (the optimizers' state as FlatMLP wrote it back) and two more."""
-    import io
-
-    import pandas as pd
 
     from surprise_lib.agent import LearnerSettings
-    from surprise_lib.teaching import TeachingConfig, TeachingLoop
+    from surprise_lib.teaching import TeachingConfig
 
     teacher = LearnerSettings(
         value=learning.ValueSettings(fast=True),
@@ -565,21 +563,4 @@ def test_fast_checkpoint_round_trip_is_bit_identical(method):
         teacher=teacher, student=bc.CloneSettings(fast=True),
         dynamics=DynamicsSettings(fast=True),
     )  # fmt: skip
-    # One loop at a time: the Monte-Carlo KL draws from torch's global generator.
-    straight = TeachingLoop(cfg)
-    for _ in range(4):
-        straight.epoch()
-    first = TeachingLoop(cfg)
-    for _ in range(2):
-        first.epoch()
-    buffer = io.BytesIO()
-    torch.save(first.state_dict(), buffer)
-    buffer.seek(0)
-    resumed = TeachingLoop(cfg)
-    resumed.load_state_dict(torch.load(buffer, weights_only=True))
-    for _ in range(2):
-        resumed.epoch()
-    pd.testing.assert_frame_equal(
-        straight.history().drop(columns="wall_time_s"),
-        resumed.history().drop(columns="wall_time_s"),
-    )
+    assert_resumes_exactly(cfg, split=2)

@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from loop_checks import assert_resumes_exactly
 
 from surprise_lib.agent import LearnerSettings
 from surprise_lib.dynamics import DynamicsSettings
@@ -184,26 +185,8 @@ def test_custom_pair_from_environment_kwargs():
 def test_checkpoint_round_trip_is_bit_identical():
     """Four epochs straight equal two, a state_dict round trip through
     torch.save / torch.load(weights_only=True) into a fresh loop, and two more."""
-    import io
-
     cfg = TeachingConfig(experiment="mountaincar-power", epochs=4, batch_size=200, kl_samples=1)
-    straight = TeachingLoop(cfg)
-    for _ in range(4):
-        straight.epoch()
-    first = TeachingLoop(cfg)
-    for _ in range(2):
-        first.epoch()
-    buffer = io.BytesIO()
-    torch.save(first.state_dict(), buffer)
-    buffer.seek(0)
-    resumed = TeachingLoop(cfg)
-    resumed.load_state_dict(torch.load(buffer, weights_only=True))
-    for _ in range(2):
-        resumed.epoch()
-    pd.testing.assert_frame_equal(
-        straight.history().drop(columns="wall_time_s"),
-        resumed.history().drop(columns="wall_time_s"),
-    )
+    assert_resumes_exactly(cfg, split=2)
 
 
 def test_run_rejects_a_non_config():
