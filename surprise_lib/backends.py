@@ -55,25 +55,33 @@ def process_pool(specs, out, options, workers) -> Iterator:
 
 def ray_tasks(specs, out, options, workers, address) -> Iterator:
     """Run ``specs`` as Ray tasks of one CPU each, on the cluster at ``address``
-    or on a local Ray with ``workers`` CPUs."""
+    (at most ``workers`` at a time; None: as many as it has CPUs) or on a
+    local Ray with ``workers`` CPUs (None: this machine's cores). With
+    ``options.gather`` each task gets the driver's copy of its run folder."""
     import ray
 
-    from surprise_lib.runner import Outcome, execute
+    from surprise_lib.runner import Outcome, execute, sent_files
 
     env = {k: "1" for k in THREAD_VARIABLES}
     if address:
         ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
     else:
         ray.init(
-            num_cpus=workers,
+            num_cpus=workers or os.cpu_count() or 1,
             runtime_env={"env_vars": env},
             log_to_driver=False,
             include_dashboard=False,
         )
     try:
         task = ray.remote(num_cpus=1)(execute)
-        pending = {task.remote(spec, str(out), options): spec for spec in specs}
-        while pending:
+        queue = list(specs)
+        pending: dict = {}
+        limit = workers if address and workers else len(queue)
+        while queue or pending:
+            while queue and len(pending) < limit:
+                spec = queue.pop(0)
+                files = sent_files(spec, out, options)
+                pending[task.remote(spec, str(out), options, files)] = spec
             ready, _ = ray.wait(list(pending), num_returns=1)
             spec = pending.pop(ready[0])
             try:

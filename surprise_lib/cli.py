@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -62,8 +62,9 @@ class SweepCommand:
     """replace the sweep's seeds"""
     experiments: tuple[str, ...] | None = None
     """run only these experiments of the sweep (e.g. cartpole)"""
-    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
-    """parallel runs (local processes or Ray CPUs); default: the number of cores"""
+    workers: int | None = None
+    """runs at once: local processes, the CPUs of a local Ray, or with --address the most
+    tasks at a time; default: the number of cores (with --address: the cluster's CPUs)"""
     backend: Literal["local", "ray"] = "local"
     """local: a process pool on this machine; ray: Ray tasks"""
     address: str | None = None
@@ -146,7 +147,7 @@ def _run(cmd: RunCommand) -> int:
 def _sweep(cmd: SweepCommand) -> int:
     from surprise_lib.results import now
     from surprise_lib.runner import RunOptions, run_all
-    from surprise_lib.sweeps import estimate_seconds, load_sweep
+    from surprise_lib.sweeps import load_sweep
 
     sweep = load_sweep(cmd.sweep)
     specs = sweep.runs(cmd.seeds)
@@ -158,14 +159,11 @@ def _sweep(cmd: SweepCommand) -> int:
                 f"it has {', '.join(sweep.experiments)}"
             )
         specs = [s for s in specs if s.config.experiment in cmd.experiments]
-    total = sum(estimate_seconds(s.config) for s in specs)
+    if cmd.workers is not None and cmd.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {cmd.workers}")
+    workers = cmd.workers or (None if cmd.address else os.cpu_count() or 1)
     if cmd.dry_run:
-        for s in specs:
-            print(f"{str(s.path):72s} {estimate_seconds(s.config) / 60:7.1f} min")
-        hours = total / 3600
-        wall = hours / max(1, min(cmd.workers, len(specs)))
-        print(f"{len(specs)} runs, about {hours:.1f} core-hours "
-              f"({wall:.1f} h on {cmd.workers} workers)")  # fmt: skip
+        _dry_run(specs, cmd.out, workers)
         return 0
     log_path = cmd.out / "logs" / f"{sweep.name}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -178,10 +176,11 @@ def _sweep(cmd: SweepCommand) -> int:
             if not progress:
                 print(line.splitlines()[0], flush=True)
 
-        log(f"sweep {sweep.name}: {len(specs)} runs, {cmd.workers} workers, {cmd.backend}")
+        shown = workers or "the cluster's"
+        log(f"sweep {sweep.name}: {len(specs)} runs, {shown} workers, {cmd.backend}")
         options = RunOptions(cmd.checkpoint_every, cmd.restart, False, cmd.gather)
         outcomes = run_all(
-            specs, cmd.out, workers=cmd.workers, backend=cmd.backend, address=cmd.address,
+            specs, cmd.out, workers=workers, backend=cmd.backend, address=cmd.address,
             options=options, log=log, progress=progress,
         )  # fmt: skip
         bad = [o for o in outcomes if o.status not in ("done", "skipped")]
@@ -189,6 +188,26 @@ def _sweep(cmd: SweepCommand) -> int:
     for o in bad:
         print(f"{o.status}: {o.path}: {o.message.strip().splitlines()[-1]}", file=sys.stderr)
     return 1 if bad else 0
+
+
+def _dry_run(specs, out: Path, workers: int | None) -> None:
+    """Each run's folder and estimated minutes (or "done"), then the total still to run."""
+    from surprise_lib.runner import finished
+    from surprise_lib.sweeps import estimate_seconds
+
+    todo = []
+    for s in specs:
+        if finished(s, out / s.path):
+            print(f"{str(s.path):72s}    done")
+        else:
+            todo.append(s)
+            print(f"{str(s.path):72s} {estimate_seconds(s.config) / 60:7.1f} min")
+    hours = sum(estimate_seconds(s.config) for s in todo) / 3600
+    line = f"{len(specs)} runs, {len(specs) - len(todo)} done; {len(todo)} to run, "
+    line += f"about {hours:.1f} core-hours"
+    if workers is not None and todo:
+        line += f" ({hours / min(workers, len(todo)):.1f} h on {workers} workers)"
+    print(line)
 
 
 def _status(cmd: StatusCommand) -> int:

@@ -19,12 +19,13 @@ the others.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import signal
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,7 @@ from surprise_lib import backends, results
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.sweeps import RunSpec, estimate_seconds
 
-__all__ = ["Outcome", "RunOptions", "execute", "run_all"]
+__all__ = ["Outcome", "RunOptions", "execute", "finished", "run_all"]
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -253,19 +254,45 @@ def _train(spec: RunSpec, run_dir: Path, options: RunOptions, stop: list[bool]) 
 
 
 def _gathered(run_dir: Path) -> dict[str, bytes]:
+    """Every file of a run folder (its checkpoint too, so that an interrupted
+    run can resume on another machine), by path relative to the folder."""
+    if not run_dir.is_dir():
+        return {}
     return {
         p.relative_to(run_dir).as_posix(): p.read_bytes()
-        for p in run_dir.rglob("*")
-        if p.is_file() and p.name != CHECKPOINT and not p.name.endswith(".tmp")
+        for p in sorted(run_dir.rglob("*"))
+        if p.is_file() and not p.name.endswith(".tmp")
     }
 
 
-def execute(spec: RunSpec, out: str | os.PathLike, options: RunOptions | None = None) -> Outcome:
+def sent_files(
+    spec: RunSpec, out: str | os.PathLike, options: RunOptions
+) -> dict[str, bytes] | None:
+    """What the driver sends along with a task: with ``options.gather``, its
+    copy of the run's folder (see :func:`execute`), else nothing."""
+    return _gathered(Path(out) / spec.path) if options.gather else None
+
+
+def execute(
+    spec: RunSpec,
+    out: str | os.PathLike,
+    options: RunOptions | None = None,
+    files: dict[str, bytes] | None = None,
+) -> Outcome:
     """Run (or skip, or resume) one run into ``out / spec.path``; never raises for a
-    failure of the run itself (the outcome and the manifest record it)."""
+    failure of the run itself (the outcome and the manifest record it).
+
+    ``files`` is the driver's copy of the run's folder, sent along with
+    ``options.gather`` to a machine that does not share the driver's disk: it
+    is written first into a folder that holds no run yet, so an interrupted
+    run resumes from its checkpoint wherever it lands.
+    """
     options = options or RunOptions()
     run_dir = Path(out) / spec.path
     start = time.perf_counter()
+    if files and not (run_dir / "manifest.json").exists():
+        for name, data in files.items():
+            write_atomic(run_dir / name, data)
     try:
         manifest = _check_folder(spec, run_dir, options.restart)
     except ResultsError as err:
@@ -302,7 +329,7 @@ def run_all(
     specs: list[RunSpec],
     out: str | os.PathLike,
     *,
-    workers: int = 1,
+    workers: int | None = 1,
     backend: str = "local",
     address: str | None = None,
     options: RunOptions | None = None,
@@ -311,30 +338,44 @@ def run_all(
 ) -> list[Outcome]:
     """Run every spec (longest first) and return their outcomes.
 
-    ``backend`` "local" runs ``workers`` spawned processes (1: in this
-    process); "ray" runs Ray tasks on the cluster at ``address`` (or on a
-    local Ray with ``workers`` CPUs). With ``options.gather`` the driver
-    writes the files each Ray task returns (clusters without a shared
-    filesystem).
+    ``backend`` "local" runs ``workers`` spawned processes (1 or None: in
+    this process); "ray" runs Ray tasks on the cluster at ``address``, at most
+    ``workers`` at a time (None: as many as the cluster has CPUs), or on a
+    local Ray with ``workers`` CPUs (None: this machine's cores).
+
+    Runs this driver's ``out`` already holds finished are skipped without
+    being sent out, and a folder of another configuration is refused (unless
+    ``options.restart``). With ``options.gather`` (clusters without a shared
+    filesystem) each Ray task gets the driver's copy of its folder, so an
+    interrupted run resumes from its checkpoint, and sends its files back; the
+    driver writes them unless its folder came to hold another configuration
+    meanwhile.
     """
     from tqdm.auto import tqdm
 
     options = options or RunOptions()
-    specs = sorted(_unique(specs), key=lambda s: -estimate_seconds(s.config))
-    if backend == "ray":
-        outcomes = backends.ray_tasks(specs, out, options, workers, address)
-    elif backend == "local" and workers > 1:
-        outcomes = backends.process_pool(specs, out, options, workers)
-    elif backend == "local":
-        outcomes = (execute(spec, out, options) for spec in specs)
-    else:
+    if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    specs = sorted(_unique(specs), key=lambda s: -estimate_seconds(s.config))
+    # The driver's own folder decides first: runs it holds finished are not
+    # sent anywhere, and a folder of another configuration is refused here
+    # rather than overwritten later by files a task sends back.
+    settled = [_settled(spec, Path(out) / spec.path, options.restart) for spec in specs]
+    pending = [spec for spec, outcome in zip(specs, settled, strict=True) if outcome is None]
+    if not pending:
+        outcomes: Iterator[Outcome] = iter(())
+    elif backend == "ray":
+        outcomes = backends.ray_tasks(pending, out, options, workers, address)
+    elif workers is not None and workers > 1:
+        outcomes = backends.process_pool(pending, out, options, workers)
+    else:
+        outcomes = (execute(spec, out, options) for spec in pending)
+    by_path = {str(spec.path): spec for spec in pending}
     done: list[Outcome] = []
     with tqdm(total=len(specs), disable=not progress, desc="runs", unit="run") as bar:
-        for outcome in outcomes:
+        for outcome in itertools.chain((o for o in settled if o is not None), outcomes):
             if outcome.files:
-                for name, data in outcome.files.items():
-                    write_atomic(Path(out) / outcome.path / name, data)
+                outcome = _receive(outcome, by_path[outcome.path], Path(out), options)
             done.append(outcome)
             failed = sum(o.status in ("failed", "interrupted") for o in done)
             bar.set_postfix(failed=failed)
@@ -345,6 +386,45 @@ def run_all(
             if log is not None:
                 log(line)
     return done
+
+
+def finished(spec: RunSpec, run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds this very run, finished, with all its snapshots."""
+    try:
+        manifest = _check_folder(spec, run_dir, restart=False)
+    except ResultsError:
+        return False
+    return (
+        manifest is not None
+        and manifest["status"] == "done"
+        and set(spec.snapshots) <= set(manifest.get("snapshot_epochs", []))
+    )
+
+
+def _settled(spec: RunSpec, run_dir: Path, restart: bool) -> Outcome | None:
+    """The outcome of a run the driver need not send out, else None."""
+    if finished(spec, run_dir):
+        return Outcome(str(spec.path), "skipped", "already done")
+    try:
+        _check_folder(spec, run_dir, restart)
+    except ResultsError as err:
+        return Outcome(str(spec.path), "failed", str(err))
+    return None
+
+
+def _receive(outcome: Outcome, spec: RunSpec, out: Path, options: RunOptions) -> Outcome:
+    """Write the files a task sent back into the driver's folder, unless that
+    folder came to hold another configuration's run meanwhile."""
+    run_dir = out / spec.path
+    try:
+        _check_folder(spec, run_dir, options.restart)
+    except ResultsError as err:
+        return replace(outcome, status="failed", message=f"files not written: {err}", files={})
+    for name, data in outcome.files.items():
+        write_atomic(run_dir / name, data)
+    if CHECKPOINT not in outcome.files:  # the run finished: the driver's old one is stale
+        (run_dir / CHECKPOINT).unlink(missing_ok=True)
+    return outcome
 
 
 def _unique(specs: list[RunSpec]) -> list[RunSpec]:

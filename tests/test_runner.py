@@ -224,7 +224,13 @@ def test_sweep_exit_status_and_status_table(tmp_path: Path, capsys) -> None:
     assert "cartpole/ours/track-1.8/seed0" in capsys.readouterr().out
     assert "tiny" in (out / "logs" / "tiny.log").read_text()
     assert main(["sweep", str(sweep_file), "--out", str(out), "--dry-run"]) == 0
-    assert "1 runs" in capsys.readouterr().out
+    listed = capsys.readouterr().out
+    assert re.search(r"cartpole/ours/track-1\.8/seed0 +done", listed)
+    assert "1 runs, 1 done; 0 to run" in listed
+    assert main(["sweep", str(sweep_file), "--out", str(tmp_path / "new"), "--dry-run"]) == 0
+    assert "1 runs, 0 done; 1 to run" in capsys.readouterr().out
+    assert main(["sweep", str(sweep_file), "--workers", "0", "--dry-run"]) == 2
+    assert "--workers must be at least 1, got 0" in capsys.readouterr().err
     assert main(["sweep", "fig1", "--experiments", "cartpole", "--dry-run"]) == 0
     assert "40 runs" in capsys.readouterr().out
     assert main(["sweep", "fig1", "--experiments", "cartpol", "--dry-run"]) == 2

@@ -6,14 +6,17 @@ Every run here is tiny (a few epochs of a few hundred steps)."""
 
 from __future__ import annotations
 
+import contextlib
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
-from surprise_lib import results
+from surprise_lib import backends, results, runner
 from surprise_lib.runner import RunOptions, run_all
 from surprise_lib.sweeps import Sweep, Variant
+from surprise_lib.teaching import TeachingLoop
 
 TINY = Sweep(
     "tiny",
@@ -45,8 +48,98 @@ def test_pool_and_gathering_ray_give_one_process_histories(tmp_path: Path) -> No
         pd.testing.assert_frame_equal(reference, histories(tmp_path / other))
     for outcome in gathered:
         assert {"config.json", "history.csv", "manifest.json"} <= set(outcome.files)
-        assert "checkpoint.pt" not in outcome.files
+        assert "checkpoint.pt" not in outcome.files  # a finished run keeps none
         for name, data in outcome.files.items():
             assert (tmp_path / "ray" / outcome.path / name).read_bytes() == data
     again = run_all(specs, tmp_path / "ray")
     assert [o.status for o in again] == ["skipped", "skipped"]
+
+
+# ------------------------------------------------- a cluster without a shared disk
+class RemoteNodes:
+    """Stands in for ``backends.ray_tasks`` on a cluster whose nodes do not
+    share the driver's disk: every task runs on a fresh, empty folder, gets
+    what the driver sends (``runner.sent_files``) and returns its files."""
+
+    def __init__(self, root: Path, during=None) -> None:
+        self.root, self.during, self.sent = root, during, []
+
+    def __call__(self, specs, out, options, workers, address):
+        for spec in specs:
+            self.sent.append(str(spec.path))
+            node = self.root / f"node{len(self.sent)}"
+            files = runner.sent_files(spec, out, options)
+            if self.during is not None:
+                self.during(spec)
+            yield runner.execute(spec, node, options, files)
+
+
+def _interrupt_after_one_epoch(monkeypatch) -> None:
+    @contextlib.contextmanager
+    def stop_at_once(flag):
+        flag[0] = True  # as if SIGTERM arrived during the first epoch
+        yield
+
+    monkeypatch.setattr(runner, "_stop_on_signals", stop_at_once)
+
+
+def test_gather_resumes_on_another_node_and_skips_what_the_driver_has(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """Without a shared disk, an interrupted run's checkpoint travels to the node
+    that resumes it, the resumed history equals an uninterrupted one, the
+    driver's stale checkpoint goes, and runs the driver holds are not sent again."""
+    spec = TINY.runs()[0]
+    driver = tmp_path / "driver"
+    run_all([spec], tmp_path / "straight")
+    with monkeypatch.context() as m:
+        _interrupt_after_one_epoch(m)
+        assert runner.execute(spec, driver).status == "interrupted"
+    assert (driver / spec.path / "checkpoint.pt").exists()
+    nodes = RemoteNodes(tmp_path / "nodes")
+    monkeypatch.setattr(backends, "ray_tasks", nodes)
+    epochs = []
+    epoch = TeachingLoop.epoch
+    monkeypatch.setattr(TeachingLoop, "epoch", lambda loop: epochs.append(1) or epoch(loop))
+    gather = RunOptions(gather=True)
+    outcomes = run_all([spec], driver, backend="ray", workers=2, options=gather)
+    assert [o.status for o in outcomes] == ["done"]
+    assert len(epochs) == 2  # resumed after epoch 1, not started afresh
+    resumed = histories(driver)
+    assert len(resumed) == 3
+    pd.testing.assert_frame_equal(resumed, histories(tmp_path / "straight"))
+    assert not (driver / spec.path / "checkpoint.pt").exists()
+    again = run_all(TINY.runs(), driver, backend="ray", workers=2, options=gather)
+    assert sorted(o.status for o in again) == ["done", "skipped"]
+    assert nodes.sent == [str(spec.path), str(TINY.runs()[1].path)]
+
+
+def test_gather_never_overwrites_another_configuration(tmp_path: Path, monkeypatch) -> None:
+    """A driver folder of another configuration is refused before anything is
+    sent, and files that come back to a folder that changed meanwhile are not
+    written; the driver's folder keeps its run."""
+    spec, other_spec = TINY.runs()[0], TINY.runs()[1]
+    driver = tmp_path / "driver"
+    changed = Variant("tiny", {"epochs": 3, "batch_size": 200, "eta0_student": 0.5})
+    foreign = Sweep("other", ("mountaincar-power",), ("ours",), (0,), variants=(changed,))
+    run_all(foreign.runs(), driver)
+    before = (driver / spec.path / "history.csv").read_bytes()
+    nodes = RemoteNodes(tmp_path / "nodes")
+    monkeypatch.setattr(backends, "ray_tasks", nodes)
+    gather = RunOptions(gather=True)
+    (outcome,) = run_all([spec], driver, backend="ray", options=gather)
+    assert outcome.status == "failed" and "another configuration" in outcome.message
+    assert nodes.sent == []
+
+    def meanwhile(sent_spec) -> None:  # another driver fills the folder during the run
+        run_all(
+            [replace(foreign.runs()[0], config=replace(foreign.runs()[0].config, seed=1))],
+            driver,
+        )
+
+    late = RemoteNodes(tmp_path / "late", during=meanwhile)
+    monkeypatch.setattr(backends, "ray_tasks", late)
+    (outcome,) = run_all([other_spec], driver, backend="ray", options=gather)
+    assert outcome.status == "failed" and outcome.message.startswith("files not written")
+    assert results.read_config(driver / other_spec.path).eta0_student == 0.5
+    assert (driver / spec.path / "history.csv").read_bytes() == before
