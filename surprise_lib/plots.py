@@ -34,6 +34,8 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.colors import LogNorm, Normalize
 
+from surprise_lib import checks
+
 __all__ = [
     "GOAL",
     "OTHERS",
@@ -128,6 +130,7 @@ def learning_curves(
     title: str = "Learning curves (shaded: mean ± std over seeds)",
     xlabel: str | None = None,
     ylabel: str = "mean episode return",
+    smooth: int = 1,
 ) -> Axes:
     """Curves of ``y`` against ``x`` from a long table with one row per seed and ``x``.
 
@@ -142,9 +145,24 @@ def learning_curves(
         colours, linestyles, labels: by group value or column name, overriding
             the defaults; with several columns a curve's label is
             ``"<group label>: <column label>"``.
+        smooth: each run's curve is first replaced by its trailing moving
+            average over this many rows (fewer at the start), then averaged
+            over seeds; a run is a distinct value of whichever of ``run``,
+            ``experiment``, ``method``, ``variant`` and ``seed`` the table has
+            (and of ``group``). 1: no smoothing.
     """
     ax = _axes(ax)
     columns = [y] if isinstance(y, str) else list(y)
+    smooth = checks.integer("smooth", smooth, minimum=1)
+    if smooth > 1:
+        keys = ("run", "experiment", "method", "variant", "seed", group)
+        runs = list(dict.fromkeys(k for k in keys if k is not None and k in data))
+        data = data.reset_index(drop=True)  # the rows keep their order, hence the groups'
+        ordered = data.sort_values([*runs, x])
+        window = ordered.groupby(runs, sort=False)[columns].rolling(smooth, min_periods=1)
+        means = window.mean()
+        for c in columns:
+            data.loc[ordered.index, c] = means[c].to_numpy()
     groups = [(None, data)] if group is None else list(data.groupby(group, sort=False))
     colours, linestyles, labels = dict(colours or {}), dict(linestyles or {}), dict(labels or {})
     for g, (name, rows) in enumerate(groups):

@@ -97,6 +97,20 @@ def test_learning_curves_lines_and_bands():
     assert "ours: teacher_return" in labels
 
 
+def test_learning_curves_smooth_each_run_before_averaging():
+    """smooth=2: each run's trailing 2-row mean, then mean over seeds, per method."""
+    ax = plots.learning_curves(tiny_runs(), "teacher_return", smooth=2)
+    # ours: seed 0 -> [0, 25, 75], seed 1 -> [0, 0, 25]; mean [0, 12.5, 50]
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), [0.0, 12.5, 50.0])
+    np.testing.assert_allclose(ax.get_lines()[1].get_ydata(), [10.0, 22.5, 60.0])  # surprise
+    shuffled = tiny_runs().sample(frac=1.0, random_state=0)
+    again = plots.learning_curves(shuffled, "teacher_return", smooth=2)
+    by_label = {line.get_label(): line for line in again.get_lines()}
+    np.testing.assert_allclose(by_label["ours"].get_ydata(), [0.0, 12.5, 50.0])
+    with pytest.raises(ValueError, match="smooth"):
+        plots.learning_curves(tiny_runs(), smooth=0)
+
+
 def test_learning_curves_one_column_colours_groups():
     colours = {"ours": plots.TEACHER, "surprise": plots.OTHERS[0]}
     ax = plots.learning_curves(tiny_runs(), "teacher_return", colours=colours,
