@@ -299,11 +299,9 @@ def execute(
         return Outcome(str(spec.path), "failed", str(err))
     # A finished run of this very configuration is kept, even with ``restart``
     # (which only discards what another configuration or code left behind).
-    if manifest is not None and manifest["status"] == "done":
-        have = set(manifest.get("snapshot_epochs", []))
-        if set(spec.snapshots) <= have:
-            files = _gathered(run_dir) if options.gather else {}
-            return Outcome(str(spec.path), "skipped", "already done", 0.0, files)
+    if manifest is not None and finished(spec, run_dir):
+        files = _gathered(run_dir) if options.gather else {}
+        return Outcome(str(spec.path), "skipped", "already done", 0.0, files)
     run_dir.mkdir(parents=True, exist_ok=True)
     config_text = spec.config.to_json(indent=1)
     if not (run_dir / "config.json").exists() or options.restart:
@@ -422,7 +420,7 @@ def _receive(outcome: Outcome, spec: RunSpec, out: Path, options: RunOptions) ->
         return replace(outcome, status="failed", message=f"files not written: {err}", files={})
     for name, data in outcome.files.items():
         write_atomic(run_dir / name, data)
-    if CHECKPOINT not in outcome.files:  # the run finished: the driver's old one is stale
+    if outcome.status == "done":  # the driver's old checkpoint is stale
         (run_dir / CHECKPOINT).unlink(missing_ok=True)
     return outcome
 
