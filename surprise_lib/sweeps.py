@@ -134,27 +134,39 @@ class Sweep:
         return specs
 
 
-# Teacher env steps per second of one run on the default (autograd) path,
-# measured with this library's runner on a 2-core machine running two runs at
-# once: the median over the committed results' manifests (MountainCar 60 runs
-# with a Student and 20 without, cart-pole 80 and 30, HalfCheetah 2 with a
-# Student; no HalfCheetah run without a Student had finished, and one does
-# less work per epoch, so it gets the same speed). Only used to estimate a
-# sweep's cost before it runs. Keyed by (environment, whether a Student is
-# trained).
+# Teacher env steps per second of one run, measured with this library's runner
+# on a 2-core machine running two runs at once: the median over the committed
+# results' manifests. Keyed by (environment, whether a Student is trained,
+# whether the fast minibatch loops are on). Default path: MountainCar 60 runs
+# with a Student and 20 without, cart-pole 80 and 30, HalfCheetah 14 with a
+# Student (no HalfCheetah run without a Student had finished; one does less
+# work per epoch, so it gets the same speed). Fast loops: the eta grid's 75
+# runs per task. A configuration with no measurement of its own (say fast loops
+# on HalfCheetah) gets the default path's speed, which overstates its cost.
+# Only used to estimate a sweep's cost before it runs.
 MEASURED_STEPS_PER_SECOND = {
-    (MOUNTAINCAR, True): 2000.0,
-    (MOUNTAINCAR, False): 2250.0,
-    (CARTPOLE, True): 2550.0,
-    (CARTPOLE, False): 4350.0,
-    (HALFCHEETAH, True): 3550.0,
-    (HALFCHEETAH, False): 3550.0,
+    (MOUNTAINCAR, True, False): 2000.0,
+    (MOUNTAINCAR, False, False): 2250.0,
+    (CARTPOLE, True, False): 2550.0,
+    (CARTPOLE, False, False): 4350.0,
+    (HALFCHEETAH, True, False): 3550.0,
+    (HALFCHEETAH, False, False): 3550.0,
+    (MOUNTAINCAR, True, True): 4400.0,
+    (CARTPOLE, True, True): 4100.0,
 }
+
+
+def uses_fast_loops(config: TeachingConfig) -> bool:
+    """Whether a run takes the fast minibatch loops (value fit, cloning, dynamics fits)."""
+    return config.teacher.value.fast and config.student.fast and config.dynamics.fast
 
 
 def estimate_seconds(config: TeachingConfig) -> float:
     """Estimated single-core wall time of a run, from the measured speeds."""
-    rate = MEASURED_STEPS_PER_SECOND[(config.env_id, config.has_student)]
+    key = (config.env_id, config.has_student)
+    rate = MEASURED_STEPS_PER_SECOND.get((*key, uses_fast_loops(config)))
+    if rate is None:
+        rate = MEASURED_STEPS_PER_SECOND[(*key, False)]
     return config.epochs * config.batch_size / rate
 
 

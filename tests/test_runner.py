@@ -25,7 +25,17 @@ from surprise_lib.config import PAPER_SETTINGS
 from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.runner import RunOptions, execute, run_all
-from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, SWEEPS, RunSpec, Sweep, load_sweep
+from surprise_lib.settings import nest
+from surprise_lib.sweeps import (
+    ETA_GRID_EXPERIMENTS,
+    MEASURED_STEPS_PER_SECOND,
+    SWEEPS,
+    RunSpec,
+    Sweep,
+    estimate_seconds,
+    load_sweep,
+    uses_fast_loops,
+)
 from surprise_lib.teaching import TeachingConfig, run
 
 torch.set_num_threads(1)
@@ -330,3 +340,33 @@ def test_named_sweeps_expand_and_share_folders() -> None:
         load_sweep("fig9")
     with pytest.raises(ValueError, match="experiment"):
         Sweep("bad", ("moutaincar",), ("ours",)).runs()
+
+
+def test_cost_estimate_follows_the_measured_speeds() -> None:
+    """A run's estimate is its Teacher steps over the speed measured for its task,
+    Student and loops; a configuration with no measurement of its own (some loops
+    fast, or fast loops on HalfCheetah) gets the default path's speed."""
+
+    def config(experiment: str, **changes) -> TeachingConfig:
+        base = {"experiment": experiment, "method": "ours", "epochs": 10, "batch_size": 500}
+        return TeachingConfig.from_dict(nest({**base, **changes}))
+
+    loops = {"teacher.value.fast": True, "student.fast": True, "dynamics.fast": True}
+    plain, some = config("cartpole-xlimit"), config("cartpole-xlimit", **{"dynamics.fast": True})
+    fast = config("cartpole-xlimit", **loops)
+    assert uses_fast_loops(fast) and not uses_fast_loops(plain) and not uses_fast_loops(some)
+    assert all(uses_fast_loops(s.config) for s in SWEEPS["eta-grid"].runs())
+    rate, fast_rate = (MEASURED_STEPS_PER_SECOND[(plain.env_id, True, f)] for f in (False, True))
+    assert estimate_seconds(plain) == pytest.approx(10 * 500 / rate)
+    assert estimate_seconds(some) == estimate_seconds(plain)
+    assert estimate_seconds(fast) == pytest.approx(10 * 500 / fast_rate)
+    assert estimate_seconds(fast) < estimate_seconds(plain)
+    cheetah, cheetah_fast = (
+        config("halfcheetah-headangle"),
+        config("halfcheetah-headangle", **loops),
+    )
+    assert (
+        estimate_seconds(cheetah_fast)
+        == estimate_seconds(cheetah)
+        == pytest.approx(10 * 500 / MEASURED_STEPS_PER_SECOND[(cheetah.env_id, True, False)])
+    )
