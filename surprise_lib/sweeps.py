@@ -176,6 +176,10 @@ _SEEDS = {"halfcheetah": CHEETAH_SEEDS, "halfcheetah-headangle": CHEETAH_SEEDS}
 # The authors' upright test for the cart-pole (Fidelity page), for both agents.
 _RAW_ANGLE = {"teacher_env_kwargs": {"raw_angle": True}, "student_env_kwargs": {"raw_angle": True}}
 
+# The authors' code's track for the cart-pole with identical agents (its
+# Teacher's half-length, 2.4 m, where the paper's Teacher has 3.6 m).
+_SHORT_TRACK = {"teacher_env_kwargs": {"x_limit": 2.4}, "student_env_kwargs": {"x_limit": 2.4}}
+
 # The eta grid: each weight at 0 and at 0.1, 1, 3 and 10 times the paper's
 # value for the task, so the paper's cell is on the grid and the grid spans it
 # by an order of magnitude either way.
@@ -258,6 +262,14 @@ SWEEPS: dict[str, Sweep] = {
             CLASSIC_SEEDS,
             variants=(Variant(), Variant("raw-angle", _RAW_ANGLE)),
             description="the cart-pole's upright test on the wrapped angle against the raw one",
+        ),
+        Sweep(
+            "cartpole-track",
+            ("cartpole",),
+            ("ours", "trpo", "ppo"),
+            CLASSIC_SEEDS,
+            variants=(Variant(), Variant("track-2.4", _SHORT_TRACK)),
+            description="the cart-pole with identical agents on the 3.6 m track against 2.4 m",
         ),
         Sweep(
             "eta-grid",
