@@ -40,10 +40,15 @@ def process_pool(specs, out, options, workers) -> Iterator:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    from surprise_lib.runner import Outcome, execute
+    from surprise_lib.runner import Outcome, execute, watch_driver
 
     with _pinned_threads():
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        pool = ProcessPoolExecutor(
+            workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=watch_driver,  # a worker stops its run when this driver dies
+            initargs=(os.getpid(),),
+        )
     with pool:
         futures = {pool.submit(execute, spec, out, options): spec for spec in specs}
         for future in as_completed(futures):

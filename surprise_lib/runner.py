@@ -14,6 +14,13 @@ processes (``backend="local"``: a spawn process pool, one torch and one BLAS
 thread per worker) or as Ray tasks (``backend="ray"``), with a tqdm bar and
 a log file; a failed run is recorded with its traceback and does not stop
 the others.
+
+A run folder is held by one process at a time (a lock on ``run.lock`` in
+it): a second process asked for the same run gets a failed outcome that names
+the holder, instead of writing beside it. Once a process received SIGTERM or
+SIGINT it starts no further run, and a pool worker whose driver died stops at
+its next epoch with a checkpoint, so stopping or killing a sweep's driver
+leaves no run going on behind it.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import contextlib
 import itertools
 import os
 import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -36,6 +44,13 @@ from surprise_lib.sweeps import RunSpec, estimate_seconds
 __all__ = ["Outcome", "RunOptions", "execute", "finished", "run_all"]
 
 CHECKPOINT = "checkpoint.pt"
+LOCK = "run.lock"
+# Process-wide: set once SIGTERM or SIGINT arrived, after which no run starts here.
+_SIGNALLED = [False]
+# In a pool worker, the driver's pid (see :func:`watch_driver`); None elsewhere.
+_DRIVER_PID: int | None = None
+# Held by a pool worker while it executes a run, so that it exits between runs.
+_IN_RUN = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -66,14 +81,13 @@ class _Stop(Exception):
 @contextlib.contextmanager
 def _stop_on_signals(flag: list[bool]) -> Iterator[None]:
     """Turn SIGTERM/SIGINT into a flag checked between epochs (main thread only)."""
-    import threading
 
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum, frame):
-        flag[0] = True
+        flag[0] = _SIGNALLED[0] = True
 
     previous = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
@@ -81,6 +95,64 @@ def _stop_on_signals(flag: list[bool]) -> Iterator[None]:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+def watch_driver(pid: int) -> None:
+    """Pool-worker initializer: once ``pid`` (the driver that started this
+    process) is gone, the run in progress stops at its next epoch with a
+    checkpoint, and the process exits instead of waiting on as an orphan."""
+    global _DRIVER_PID
+    _DRIVER_PID = pid
+    threading.Thread(target=_exit_when_driver_gone, name="watch-driver", daemon=True).start()
+
+
+def _driver_gone() -> bool:
+    return _DRIVER_PID is not None and os.getppid() != _DRIVER_PID
+
+
+def _exit_when_driver_gone() -> None:
+    while not _driver_gone():
+        time.sleep(1.0)
+    with _IN_RUN:  # wait for the run in progress to checkpoint and return
+        os._exit(0)
+
+
+@contextlib.contextmanager
+def _claim(run_dir: Path) -> Iterator[Callable[[], None]]:
+    """Hold ``run_dir`` for this process: an exclusive lock on its ``run.lock``.
+
+    Raises :class:`ResultsError` naming the holder's pid when another process
+    holds it. Yields a function that removes the lock file (for a finished
+    run; an unfinished one keeps it, so a later holder locks the same file).
+    """
+    import fcntl
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / LOCK
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise ResultsError(
+                f"{run_dir}: in use by another process (pid {holder}); "
+                "wait for it to stop, or stop it and run again to resume"
+            ) from None
+        try:  # the file may have been removed between open and lock: lock it anew
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    try:
+        yield lambda: path.unlink(missing_ok=True)
+    finally:
+        os.close(fd)
 
 
 def _manifest(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
@@ -237,6 +309,8 @@ def _train(spec: RunSpec, run_dir: Path, options: RunOptions, stop: list[bool]) 
             T=f"{row['teacher_return']:.1f}", S=f"{row.get('student_return', float('nan')):.1f}"
         )
         done = len(loop.rows)
+        if _driver_gone():
+            stop[0] = True
         if stop[0] or done - last_saved >= options.checkpoint_every:
             _checkpoint(run_dir, spec, loop)
             last_saved = done
@@ -261,7 +335,7 @@ def _gathered(run_dir: Path) -> dict[str, bytes]:
     return {
         p.relative_to(run_dir).as_posix(): p.read_bytes()
         for p in sorted(run_dir.rglob("*"))
-        if p.is_file() and not p.name.endswith(".tmp")
+        if p.is_file() and not p.name.endswith(".tmp") and p.name != LOCK
     }
 
 
@@ -290,6 +364,29 @@ def execute(
     options = options or RunOptions()
     run_dir = Path(out) / spec.path
     start = time.perf_counter()
+    if _SIGNALLED[0] or _driver_gone():
+        why = "a stop signal arrived" if _SIGNALLED[0] else "its driver is gone"
+        return Outcome(str(spec.path), "interrupted", f"not started: {why}")
+    try:
+        with (
+            _IN_RUN if _DRIVER_PID is not None else contextlib.nullcontext(),
+            _claim(run_dir) as release,
+        ):
+            outcome = _execute_claimed(spec, run_dir, options, files, start)
+            if outcome.status in ("done", "skipped"):
+                release()
+    except ResultsError as err:
+        return Outcome(str(spec.path), "failed", str(err))
+    return outcome
+
+
+def _execute_claimed(
+    spec: RunSpec,
+    run_dir: Path,
+    options: RunOptions,
+    files: dict[str, bytes] | None,
+    start: float,
+) -> Outcome:
     if files and not (run_dir / "manifest.json").exists():
         for name, data in files.items():
             write_atomic(run_dir / name, data)
@@ -312,7 +409,8 @@ def execute(
             _train(spec, run_dir, options, stop)
         status, message = "done", ""
     except _Stop:
-        status, message = "interrupted", "stopped by a signal; resumes from its checkpoint"
+        why = "its driver is gone" if _driver_gone() else "stopped by a signal"
+        status, message = "interrupted", f"{why}; resumes from its checkpoint"
     except Exception:
         status, message = "failed", traceback.format_exc()
         _write_json(

@@ -19,7 +19,7 @@ import pandas as pd
 import pytest
 import torch
 
-from surprise_lib import results
+from surprise_lib import results, runner
 from surprise_lib.cli import main
 from surprise_lib.config import PAPER_SETTINGS
 from surprise_lib.envs import EXPERIMENTS
@@ -36,7 +36,7 @@ from surprise_lib.sweeps import (
     load_sweep,
     uses_fast_loops,
 )
-from surprise_lib.teaching import TeachingConfig, run
+from surprise_lib.teaching import TeachingConfig, TeachingLoop, run
 
 torch.set_num_threads(1)
 TINY = dict(epochs=4, batch_size=200)
@@ -125,6 +125,100 @@ def test_finished_runs_are_skipped_and_snapshots_saved(tmp_path: Path) -> None:
     again = execute(s, tmp_path)
     assert again.status == "skipped"
     assert (tmp_path / s.path / "history.csv").stat().st_mtime_ns == stamp
+
+
+def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> None:
+    """While one process holds a run, another asked for it is refused with the
+    holder's pid and writes nothing; the lock goes with the finished run."""
+    s = spec()
+    run_dir = tmp_path / s.path
+    with runner._claim(run_dir):
+        holder = subprocess.run(
+            [sys.executable, "-c", CLAIM_FROM_ANOTHER_PROCESS, str(tmp_path)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert holder.returncode == 0, holder.stderr
+        assert f"in use by another process (pid {os.getpid()})" in holder.stdout
+        assert not (run_dir / "manifest.json").exists()
+    assert execute(s, tmp_path).status == "done"
+    assert not (run_dir / runner.LOCK).exists()
+    # An interrupted run keeps its lock file, which the next holder locks again.
+    monkeypatch.setattr(runner, "_DRIVER_PID", -1)  # as if the driver had died
+    other = spec(seed=1)
+    assert execute(other, tmp_path).message == "not started: its driver is gone"
+    assert not (tmp_path / other.path).exists()
+    epoch = TeachingLoop.epoch
+    monkeypatch.setattr(runner, "_DRIVER_PID", None)
+
+    def driver_dies_after_one_epoch(loop):
+        row = epoch(loop)
+        monkeypatch.setattr(runner, "_DRIVER_PID", -1)
+        return row
+
+    monkeypatch.setattr(TeachingLoop, "epoch", driver_dies_after_one_epoch)
+    stopped = execute(other, tmp_path)
+    assert (stopped.status, stopped.message) == (
+        "interrupted", "its driver is gone; resumes from its checkpoint"
+    )  # fmt: skip
+    assert results.read_manifest(tmp_path / other.path)["epochs_done"] == 1
+    assert (tmp_path / other.path / runner.LOCK).exists()
+    monkeypatch.setattr(TeachingLoop, "epoch", epoch)
+    monkeypatch.setattr(runner, "_DRIVER_PID", None)
+    assert execute(other, tmp_path).status == "done"
+    pd.testing.assert_frame_equal(history(tmp_path / other.path), reference(other.config))
+
+
+CLAIM_FROM_ANOTHER_PROCESS = """
+import sys
+from surprise_lib.runner import execute
+from surprise_lib.sweeps import RunSpec
+from surprise_lib.teaching import TeachingConfig
+cfg = TeachingConfig(experiment="mountaincar-power", seed=0, epochs=4, batch_size=200)
+print(execute(RunSpec(cfg, "tiny"), sys.argv[1]).message)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("workers, how", [(2, "SIGKILL"), (1, "SIGTERM")])
+def test_stopping_a_sweeps_driver_stops_its_runs(tmp_path: Path, workers: int, how: str) -> None:
+    """Kill a two-worker sweep's driver (SIGKILL), or stop a one-process sweep
+    (SIGTERM), while its first runs train: each stops at its next epoch with a
+    checkpoint, marked interrupted, the processes end, and no queued run starts."""
+    sweep_file = tmp_path / "slow.toml"
+    sweep_file.write_text(
+        'name = "slow"\nexperiments = ["halfcheetah-headangle"]\nmethods = ["ours"]\n'
+        "seeds = [0, 1, 2, 3]\nbase = { epochs = 12, batch_size = 500 }\n"
+    )
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "surprise_lib", "sweep", str(sweep_file), "--out", str(out),
+               "--workers", str(workers), "--checkpoint-every", "2",
+               "--progress", "False"]  # fmt: skip
+    driver = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    runs = [out / f"halfcheetah-headangle/ours/default/seed{k}" for k in range(4)]
+    started = runs[:workers]
+    deadline = time.monotonic() + 120
+    while not all((r / "checkpoint.pt").exists() for r in started):
+        assert driver.poll() is None and time.monotonic() < deadline, driver.communicate()
+        time.sleep(0.05)
+    pids = {results.read_manifest(r)["pid"] for r in started}
+    driver.send_signal(getattr(signal, how))
+    driver.wait(timeout=60)
+    deadline = time.monotonic() + 120
+    while any(_alive(pid) for pid in pids):
+        assert time.monotonic() < deadline, "a run went on after its driver stopped"
+        time.sleep(0.1)
+    for r in started:
+        manifest = results.read_manifest(r)
+        assert manifest["status"] == "interrupted" and manifest["epochs_done"] < 12, manifest
+        assert (r / "checkpoint.pt").exists()
+    assert not any((r / "manifest.json").exists() for r in runs[workers:])
 
 
 # ---------------------------------------------------------------------- atomic writes, bad files
