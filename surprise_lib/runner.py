@@ -81,7 +81,6 @@ class _Stop(Exception):
 @contextlib.contextmanager
 def _stop_on_signals(flag: list[bool]) -> Iterator[None]:
     """Turn SIGTERM/SIGINT into a flag checked between epochs (main thread only)."""
-
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -367,6 +366,9 @@ def execute(
     if _SIGNALLED[0] or _driver_gone():
         why = "a stop signal arrived" if _SIGNALLED[0] else "its driver is gone"
         return Outcome(str(spec.path), "interrupted", f"not started: {why}")
+    if finished(spec, run_dir):  # nothing to write, so no lock (the folder may be read-only)
+        files = _gathered(run_dir) if options.gather else {}
+        return Outcome(str(spec.path), "skipped", "already done", 0.0, files)
     try:
         with (
             _IN_RUN if _DRIVER_PID is not None else contextlib.nullcontext(),

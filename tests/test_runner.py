@@ -125,6 +125,10 @@ def test_finished_runs_are_skipped_and_snapshots_saved(tmp_path: Path) -> None:
     again = execute(s, tmp_path)
     assert again.status == "skipped"
     assert (tmp_path / s.path / "history.csv").stat().st_mtime_ns == stamp
+    # Skipping writes nothing, not even a lock (the folder may be read-only).
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(runner, "_claim", lambda run_dir: pytest.fail("a finished run was locked"))
+        assert execute(s, tmp_path).status == "skipped"
 
 
 def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> None:
