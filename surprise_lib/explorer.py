@@ -223,7 +223,7 @@ def live_control(root: str | os.PathLike, experiment: str = "mountaincar-power")
         def show(history: pd.DataFrame) -> None:
             bar.value = len(history)
             bar.description = f"epoch {len(history)}"
-            image.value = png(live_figure(history, cfg, grid))
+            image.value = png(live_figure(history, cfg, grid), colors=None)  # redrawn each epoch
 
         try:
             history = live_run(cfg, show)

@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.patches import Rectangle
+from PIL import Image
 
 from surprise_lib import checks, plots
 from surprise_lib.analysis import compare, per_seed
@@ -223,9 +224,24 @@ def cell_figure(
     return fig
 
 
-def png(fig: plt.Figure, dpi: int = 72) -> bytes:
-    """The figure as PNG bytes (and closed), for an image widget."""
+def png(fig: plt.Figure, dpi: int = 72, colors: int | None = 128) -> bytes:
+    """The figure as PNG bytes (and closed), for an image widget.
+
+    With ``colors`` (2 to 256) the image is reduced to a palette of that many
+    colours (median cut), which makes a plot about a third of the size with no
+    visible change: the grid explorer embeds 150 of them in its page. ``None``
+    keeps full colour.
+    """
+    if colors is not None and not (checks.is_integer(colors) and 2 <= colors <= 256):
+        raise ValueError(f"colors must be an integer from 2 to 256 or None; got {colors!r}")
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi)
     plt.close(fig)
-    return buffer.getvalue()
+    if colors is None:
+        return buffer.getvalue()
+    buffer.seek(0)
+    with Image.open(buffer) as image:
+        palette = image.convert("RGB").quantize(colors=colors, method=Image.Quantize.MEDIANCUT)
+    out = io.BytesIO()
+    palette.save(out, format="png")
+    return out.getvalue()

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import gc
+import io
 import math
 import warnings
 from pathlib import Path
 
 import ipywidgets as w
+import matplotlib.pyplot as plt
+import numpy as np
 import pandas as pd
 import pytest
 import torch
 from ipywidgets.widgets.widget_link import Link
+from PIL import Image
 
 from surprise_lib import explorer, weights
 from surprise_lib.analysis import per_seed
@@ -104,8 +108,23 @@ def test_cell_figure_refuses_a_cell_off_the_grid(grid_root: Path) -> None:
     runs = weights.grid_runs(grid_root, EXPERIMENT)
     with pytest.raises(ValueError, match="not on mountaincar-power's grid"):
         weights.cell_figure(runs, EXPERIMENT, (0.02, 0.05))
-    image = weights.png(weights.cell_figure(runs, EXPERIMENT, CELLS[0]))
-    assert image.startswith(b"\x89PNG")
+
+
+def test_png_reduces_a_plot_to_a_palette_that_looks_the_same(grid_root: Path) -> None:
+    runs = weights.grid_runs(grid_root, EXPERIMENT)
+    full = weights.png(weights.cell_figure(runs, EXPERIMENT, CELLS[0]), colors=None)
+    small = weights.png(weights.cell_figure(runs, EXPERIMENT, CELLS[0]))
+    assert full.startswith(b"\x89PNG") and small.startswith(b"\x89PNG")
+    with Image.open(io.BytesIO(full)) as a, Image.open(io.BytesIO(small)) as b:
+        assert b.mode == "P" and a.size == b.size
+        assert len(b.getcolors(256)) <= 128
+        pixels = [np.asarray(im.convert("RGB"), dtype=float) for im in (a, b)]
+    error = np.abs(pixels[0] - pixels[1])
+    assert error.mean() < 2.0 and np.quantile(error, 0.999) < 40  # of 255
+    assert len(small) < 0.6 * len(full)
+    for bad in (1, 257, 2.5, "many"):
+        with pytest.raises(ValueError, match=f"colors must be .*; got {bad!r}"):
+            weights.png(plt.figure(), colors=bad)
 
 
 def _links(widget: w.Widget) -> list[tuple[w.Widget, str, w.Widget, str]]:
