@@ -253,3 +253,23 @@ def test_balancing_teacher_without_student_weight_is_surprise_maximisation():
     )
     with_term = run(TeachingConfig(method="ours", **common), progress=False)
     assert not with_term.drop(columns="wall_time_s").equals(ours.drop(columns="wall_time_s"))
+
+
+def test_sb3_ppo_history_is_a_per_epoch_table_of_finished_episodes():
+    """The trusted PPO's history (the Fidelity page's PPO check): one row per
+    epoch, each episode counted once, in the epoch in which it ended; bad
+    arguments are refused by name."""
+    from surprise_lib.reference import sb3_ppo_history
+
+    history = sb3_ppo_history("mountaincar", seed=0, epochs=3, batch_size=1000, num_envs=2)
+    assert list(history.columns) == ["epoch", "teacher_return", "episodes"]
+    assert history.epoch.tolist() == [0, 1, 2]
+    # 500-step episodes and 500 steps per copy per epoch: unless the car reached
+    # the flag, each copy ends exactly one episode per epoch.
+    assert (history.episodes >= 2).all()
+    assert history.teacher_return.between(0, 100).all()
+    for kwargs, message in (({"experiment": "pendulum"}, "experiment must be one of"),
+                            ({"epochs": 0}, "epochs"),
+                            ({"batch_size": 999}, r"batch_size \(999\) must be a multiple")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            sb3_ppo_history(**kwargs)
