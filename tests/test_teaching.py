@@ -268,8 +268,8 @@ def test_sb3_ppo_history_is_a_per_epoch_table_of_finished_episodes():
     # the flag, each copy ends exactly one episode per epoch.
     assert (history.episodes >= 2).all()
     assert history.teacher_return.between(0, 100).all()
-    for kwargs, message in (({"experiment": "pendulum"}, "experiment must be one of"),
-                            ({"epochs": 0}, "epochs"),
-                            ({"batch_size": 999}, r"batch_size \(999\) must be a multiple")):  # fmt: skip
+    refusals = {"experiment": ("pendulum", "experiment must be one of"), "epochs": (0, "epochs"),
+                "batch_size": (999, r"batch_size \(999\) must be a multiple")}  # fmt: skip
+    for name, (value, message) in refusals.items():
         with pytest.raises(ValueError, match=message):
-            sb3_ppo_history(**kwargs)
+            sb3_ppo_history(**{name: value})
