@@ -229,7 +229,7 @@ def png(fig: plt.Figure, dpi: int = 72, colors: int | None = 128) -> bytes:
 
     With ``colors`` (2 to 256) the image is reduced to a palette of that many
     colours (median cut), which makes a plot about a third of the size with no
-    visible change: the grid explorer embeds 150 of them in its page. ``None``
+    visible change: the grid explorer embeds 50 of them in its page. ``None``
     keeps full colour.
     """
     if colors is not None and not (checks.is_integer(colors) and 2 <= colors <= 256):
