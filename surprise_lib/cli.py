@@ -192,23 +192,46 @@ def _sweep(cmd: SweepCommand) -> int:
 
 
 def _dry_run(specs, out: Path, workers: int | None) -> None:
-    """Each run's folder and estimated minutes (or "done"), then the total still to run."""
-    from surprise_lib.runner import finished
-    from surprise_lib.sweeps import estimate_seconds
+    """Each run's folder and estimated minutes (or "done"), then the total still to run.
 
-    todo = []
+    A run's speed is the median of the finished runs of its kind (environment,
+    method, loops) under ``out`` on this machine's CPU model, marked ``*``, or
+    else the library's table, measured on another machine.
+    """
+    from surprise_lib.results import environment_info
+    from surprise_lib.runner import finished
+    from surprise_lib.sweeps import estimate_seconds, measured_speeds, speed_key
+
+    cpu = environment_info()["cpu"]
+    speeds = measured_speeds(out, cpu=cpu)
+    todo, local = [], 0
     for s in specs:
         if finished(s, out / s.path):
             print(f"{str(s.path):72s}    done")
-        else:
-            todo.append(s)
-            print(f"{str(s.path):72s} {estimate_seconds(s.config) / 60:7.1f} min")
-    hours = sum(estimate_seconds(s.config) for s in todo) / 3600
+            continue
+        todo.append(s)
+        mark = "*" if speed_key(s.config) in speeds else ""
+        local += mark == "*"
+        print(f"{str(s.path):72s} {estimate_seconds(s.config, speeds) / 60:7.1f} min{mark}")
+    hours = sum(estimate_seconds(s.config, speeds) for s in todo) / 3600
     line = f"{len(specs)} runs, {len(specs) - len(todo)} done; {len(todo)} to run, "
     line += f"about {hours:.1f} core-hours"
     if workers is not None and todo:
         line += f" ({hours / min(workers, len(todo)):.1f} h on {workers} workers)"
     print(line)
+    if todo and local:
+        kinds = {speed_key(s.config) for s in todo}
+        used = sum(n for k, (_, n) in speeds.items() if k in kinds)
+        print(
+            f"* {local} of {len(todo)} estimates from the speed of {used} finished runs "
+            f"under {out} on this CPU ({cpu}); the others from the library's table, "
+            "measured on another machine"
+        )
+    elif todo:
+        print(
+            f"estimates from the library's table, measured on another machine: no run of "
+            f"these kinds has finished under {out} on this CPU ({cpu})"
+        )
 
 
 def _status(cmd: StatusCommand) -> int:

@@ -42,6 +42,8 @@ __all__ = [
     "Variant",
     "estimate_seconds",
     "eta_grid_values",
+    "measured_speeds",
+    "speed_key",
     "load_sweep",
 ]
 
@@ -135,25 +137,34 @@ class Sweep:
 
 
 # Teacher env steps per second of one run, measured with this library's runner
-# on a 2-core machine running two runs at once: the median over the committed
-# results' manifests. Keyed by (environment, whether a Student is trained,
-# whether the fast minibatch loops are on). Default path: MountainCar 60 runs
-# with a Student and 20 without, cart-pole 80 and 30, HalfCheetah 14 with a
-# Student (no HalfCheetah run without a Student had finished; one does less
-# work per epoch, so it gets the same speed). Fast loops: the eta grid's 75
-# runs per task. A configuration with no measurement of its own (say fast loops
-# on HalfCheetah) gets the default path's speed, which overstates its cost.
-# Only used to estimate a sweep's cost before it runs.
+# on a 2-core Intel Xeon running two runs at once: the median over the
+# committed results' runs on that machine (``measured_speeds(results_folder,
+# cpu=REFERENCE_CPU)``, rounded to 50). Keyed by (environment, method, whether
+# the fast minibatch loops are on). HalfCheetah's TRPO and PPO never ran on
+# that machine; they get the speed of ours, which overstates their cost (on a
+# slower machine they ran at 1.6 and 1.2 times the speed of ours). A key with
+# no entry (say fast loops for surprise) takes its method's default-path speed.
+# Only used to estimate a sweep's cost before it runs; ``--dry-run`` prefers the
+# speeds of finished runs on the machine it runs on (:func:`measured_speeds`).
+REFERENCE_CPU = "Intel(R) Xeon(R) Processor"
 MEASURED_STEPS_PER_SECOND = {
-    (MOUNTAINCAR, True, False): 2000.0,
-    (MOUNTAINCAR, False, False): 2250.0,
-    (CARTPOLE, True, False): 2550.0,
-    (CARTPOLE, False, False): 4350.0,
-    (HALFCHEETAH, True, False): 3550.0,
-    (HALFCHEETAH, False, False): 3550.0,
-    (MOUNTAINCAR, True, True): 4400.0,
-    (CARTPOLE, True, True): 4100.0,
+    (MOUNTAINCAR, "ours", False): 1900.0,
+    (MOUNTAINCAR, "surprise", False): 2050.0,
+    (MOUNTAINCAR, "trpo", False): 2650.0,
+    (MOUNTAINCAR, "ppo", False): 1650.0,
+    (CARTPOLE, "ours", False): 2350.0,
+    (CARTPOLE, "surprise", False): 2700.0,
+    (CARTPOLE, "trpo", False): 5250.0,
+    (CARTPOLE, "ppo", False): 3900.0,
+    (HALFCHEETAH, "ours", False): 3550.0,
+    (HALFCHEETAH, "surprise", False): 3550.0,
+    (HALFCHEETAH, "trpo", False): 3550.0,
+    (HALFCHEETAH, "ppo", False): 3550.0,
+    (MOUNTAINCAR, "ours", True): 4400.0,
+    (CARTPOLE, "ours", True): 4100.0,
 }
+
+SpeedKey = tuple[str, str, bool]
 
 
 def uses_fast_loops(config: TeachingConfig) -> bool:
@@ -161,12 +172,57 @@ def uses_fast_loops(config: TeachingConfig) -> bool:
     return config.teacher.value.fast and config.student.fast and config.dynamics.fast
 
 
-def estimate_seconds(config: TeachingConfig) -> float:
-    """Estimated single-core wall time of a run, from the measured speeds."""
-    key = (config.env_id, config.has_student)
-    rate = MEASURED_STEPS_PER_SECOND.get((*key, uses_fast_loops(config)))
-    if rate is None:
-        rate = MEASURED_STEPS_PER_SECOND[(*key, False)]
+def speed_key(config: TeachingConfig) -> SpeedKey:
+    """The (environment, method, fast loops) a run's speed is looked up by."""
+    return config.env_id, config.method, uses_fast_loops(config)
+
+
+def measured_speeds(
+    root: str | Path, *, cpu: str | None = None
+) -> dict[SpeedKey, tuple[float, int]]:
+    """Median Teacher env steps per second of the finished runs under ``root``.
+
+    Keyed like :data:`MEASURED_STEPS_PER_SECOND`; each value is (median speed,
+    number of runs). With ``cpu``, only runs whose manifest names that CPU
+    model count (a speed measured on another machine says little about this
+    one). Folders that cannot be read as a finished run are left out.
+    """
+    import statistics
+
+    from surprise_lib import results
+
+    speeds: dict[SpeedKey, list[float]] = {}
+    root = Path(root)
+    for run_dir in results.run_dirs(root) if root.is_dir() else []:
+        try:
+            manifest = results.read_manifest(run_dir)
+            if manifest["status"] != "done" or (cpu is not None and manifest.get("cpu") != cpu):
+                continue
+            config = results.read_config(run_dir, manifest)
+        except results.ResultsError:
+            continue
+        wall = manifest.get("wall_time_s")
+        if isinstance(wall, int | float) and wall > 0:
+            steps = manifest["epochs_done"] * config.batch_size
+            speeds.setdefault(speed_key(config), []).append(steps / wall)
+    return {k: (statistics.median(v), len(v)) for k, v in sorted(speeds.items())}
+
+
+def estimate_seconds(
+    config: TeachingConfig, speeds: dict[SpeedKey, tuple[float, int]] | None = None
+) -> float:
+    """Estimated single-core wall time of a run: its Teacher steps over a speed.
+
+    The speed is ``speeds[key]`` when given and present (see
+    :func:`measured_speeds`), else :data:`MEASURED_STEPS_PER_SECOND`'s.
+    """
+    key = speed_key(config)
+    if speeds and key in speeds:
+        rate = speeds[key][0]
+    else:
+        rate = MEASURED_STEPS_PER_SECOND.get(key)
+        if rate is None:
+            rate = MEASURED_STEPS_PER_SECOND[(*key[:2], False)]
     return config.epochs * config.batch_size / rate
 
 

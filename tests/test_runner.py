@@ -21,7 +21,7 @@ import torch
 
 from surprise_lib import results, runner
 from surprise_lib.cli import main
-from surprise_lib.config import PAPER_SETTINGS
+from surprise_lib.config import METHODS, PAPER_SETTINGS
 from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.runner import RunOptions, execute, run_all
@@ -29,17 +29,21 @@ from surprise_lib.settings import nest
 from surprise_lib.sweeps import (
     ETA_GRID_EXPERIMENTS,
     MEASURED_STEPS_PER_SECOND,
+    REFERENCE_CPU,
     SWEEPS,
     RunSpec,
     Sweep,
     estimate_seconds,
     load_sweep,
+    measured_speeds,
+    speed_key,
     uses_fast_loops,
 )
 from surprise_lib.teaching import TeachingConfig, TeachingLoop, run
 
 torch.set_num_threads(1)
 TINY = dict(epochs=4, batch_size=200)
+REPO = Path(__file__).resolve().parents[1]
 
 
 def spec(seed=0, experiment="mountaincar-power", method="ours", **changes) -> RunSpec:
@@ -442,11 +446,12 @@ def test_named_sweeps_expand_and_share_folders() -> None:
 
 def test_cost_estimate_follows_the_measured_speeds() -> None:
     """A run's estimate is its Teacher steps over the speed measured for its task,
-    Student and loops; a configuration with no measurement of its own (some loops
-    fast, or fast loops on HalfCheetah) gets the default path's speed."""
+    method and loops; a configuration with no measurement of its own (some loops
+    fast, or fast loops for surprise) gets its method's default-path speed; a
+    given speed of this machine's runs wins over the table."""
 
-    def config(experiment: str, **changes) -> TeachingConfig:
-        base = {"experiment": experiment, "method": "ours", "epochs": 10, "batch_size": 500}
+    def config(experiment: str, method: str = "ours", **changes) -> TeachingConfig:
+        base = {"experiment": experiment, "method": method, "epochs": 10, "batch_size": 500}
         return TeachingConfig.from_dict(nest({**base, **changes}))
 
     loops = {"teacher.value.fast": True, "student.fast": True, "dynamics.fast": True}
@@ -454,17 +459,60 @@ def test_cost_estimate_follows_the_measured_speeds() -> None:
     fast = config("cartpole-xlimit", **loops)
     assert uses_fast_loops(fast) and not uses_fast_loops(plain) and not uses_fast_loops(some)
     assert all(uses_fast_loops(s.config) for s in SWEEPS["eta-grid"].runs())
-    rate, fast_rate = (MEASURED_STEPS_PER_SECOND[(plain.env_id, True, f)] for f in (False, True))
+    table = MEASURED_STEPS_PER_SECOND
+    rate, fast_rate = (table[(plain.env_id, "ours", f)] for f in (False, True))
     assert estimate_seconds(plain) == pytest.approx(10 * 500 / rate)
     assert estimate_seconds(some) == estimate_seconds(plain)
     assert estimate_seconds(fast) == pytest.approx(10 * 500 / fast_rate)
     assert estimate_seconds(fast) < estimate_seconds(plain)
-    cheetah, cheetah_fast = (
-        config("halfcheetah-headangle"),
-        config("halfcheetah-headangle", **loops),
+    surprise, surprise_fast = (
+        config("cartpole", "surprise"),
+        config("cartpole", "surprise", **loops),
     )
-    assert (
-        estimate_seconds(cheetah_fast)
-        == estimate_seconds(cheetah)
-        == pytest.approx(10 * 500 / MEASURED_STEPS_PER_SECOND[(cheetah.env_id, True, False)])
+    assert estimate_seconds(surprise_fast) == estimate_seconds(surprise)
+    assert estimate_seconds(surprise) == pytest.approx(
+        5000 / table[(plain.env_id, "surprise", False)]
     )
+    trpo, ppo = config("cartpole", "trpo"), config("cartpole", "ppo")
+    assert estimate_seconds(trpo) < estimate_seconds(ppo)  # the methods' own speeds
+    mine = {speed_key(plain): (250.0, 3)}
+    assert estimate_seconds(plain, mine) == pytest.approx(20.0)
+    assert estimate_seconds(fast, mine) == estimate_seconds(fast)
+
+
+def test_the_speed_table_is_the_committed_runs_median() -> None:
+    """Every entry measured on the reference machine is the median speed of the
+    committed runs of its kind there, to 50 steps a second; the table covers
+    every method on every task on the default path."""
+    measured = measured_speeds(REPO / "results", cpu=REFERENCE_CPU)
+    assert len(measured) >= 10
+    for key, (speed, runs) in measured.items():
+        assert runs >= 5 and MEASURED_STEPS_PER_SECOND[key] == 50 * round(speed / 50), key
+    envs = {EXPERIMENTS[e].env_id for e in EXPERIMENTS}
+    assert {(e, m, False) for e in envs for m in METHODS} <= set(MEASURED_STEPS_PER_SECOND)
+
+
+def test_measured_speeds_come_from_finished_runs_on_one_cpu(tmp_path: Path, capsys) -> None:
+    """The dry run prefers the speed of this machine's finished runs of the same
+    kind, and says which estimates used it; unreadable folders are left out."""
+    out = tmp_path / "out"
+    first = spec(0, "cartpole", epochs=2, batch_size=100)
+    assert execute(first, out).status == "done"
+    manifest = results.read_manifest(out / first.path)
+    (out / "junk" / "seed0").mkdir(parents=True)
+    (out / "junk" / "seed0" / "manifest.json").write_text("{not json")
+    speeds = measured_speeds(out)
+    assert list(speeds) == [speed_key(first.config)]
+    speed, runs = speeds[speed_key(first.config)]
+    assert runs == 1 and speed == pytest.approx(200 / manifest["wall_time_s"])
+    assert measured_speeds(out, cpu="no such cpu") == {} == measured_speeds(tmp_path / "none")
+    sweep_file = tmp_path / "two.toml"
+    sweep_file.write_text(
+        'name = "two"\nexperiments = ["cartpole"]\nmethods = ["ours", "trpo"]\n'
+        "seeds = [1]\nbase = { epochs = 2, batch_size = 100 }\n"
+    )
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--dry-run"]) == 0
+    listed = capsys.readouterr().out
+    assert re.search(r"cartpole/ours/default/seed1 +[0-9.]+ min\*", listed)
+    assert re.search(r"cartpole/trpo/default/seed1 +[0-9.]+ min\n", listed)
+    assert "* 1 of 2 estimates from the speed of 1 finished runs" in listed
