@@ -23,6 +23,21 @@ from surprise_lib.agent import LearnerSettings
 from surprise_lib.envs import EXPERIMENTS
 
 
+def _shared(s: LearnerSettings, n_steps: int, seed: int) -> dict[str, Any]:
+    """The arguments both learners take alike: rollout length, GAE, networks, seed."""
+    return dict(
+        n_steps=n_steps,
+        gamma=s.gamma,
+        gae_lambda=s.gae_lambda,
+        policy_kwargs=dict(
+            net_arch=dict(pi=list(s.policy_hidden), vf=list(s.value.hidden_sizes)),
+            activation_fn=torch.nn.Tanh,
+        ),
+        device="cpu",
+        seed=seed,
+    )
+
+
 def sb3_trpo(
     envs: Any, n_steps: int, settings: LearnerSettings | None = None, seed: int = 0
 ) -> Any:
@@ -36,22 +51,14 @@ def sb3_trpo(
         "MlpPolicy",
         envs,
         learning_rate=s.value.lr,
-        n_steps=n_steps,
         batch_size=s.value.minibatch_size,
-        gamma=s.gamma,
-        gae_lambda=s.gae_lambda,
         cg_max_steps=s.trpo.cg_iterations,
         cg_damping=s.trpo.cg_damping,
         line_search_shrinking_factor=s.trpo.backtrack_ratio,
         line_search_max_iter=s.trpo.max_backtracks,
         n_critic_updates=s.value.epochs,
         target_kl=s.trpo.max_kl,
-        policy_kwargs=dict(
-            net_arch=dict(pi=list(s.policy_hidden), vf=list(s.value.hidden_sizes)),
-            activation_fn=torch.nn.Tanh,
-        ),
-        device="cpu",
-        seed=seed,
+        **_shared(s, n_steps, seed),
     )
 
 
@@ -69,19 +76,11 @@ def sb3_ppo(envs: Any, n_steps: int, settings: LearnerSettings | None = None, se
         "MlpPolicy",
         envs,
         learning_rate=s.ppo.lr,
-        n_steps=n_steps,
         batch_size=s.ppo.minibatch_size,
         n_epochs=s.ppo.epochs,
-        gamma=s.gamma,
-        gae_lambda=s.gae_lambda,
         clip_range=s.ppo.clip,
         ent_coef=0.0,
-        policy_kwargs=dict(
-            net_arch=dict(pi=list(s.policy_hidden), vf=list(s.value.hidden_sizes)),
-            activation_fn=torch.nn.Tanh,
-        ),
-        device="cpu",
-        seed=seed,
+        **_shared(s, n_steps, seed),
     )
 
 
