@@ -38,6 +38,15 @@ def _shared(s: LearnerSettings, n_steps: int, seed: int) -> dict[str, Any]:
     )
 
 
+def _quiet(model: Any) -> Any:
+    """``model`` with a logger that writes nothing: left to itself, each
+    ``learn`` call makes an empty ``SB3-<date>`` folder in the temporary folder."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
+
 def sb3_trpo(
     envs: Any, n_steps: int, settings: LearnerSettings | None = None, seed: int = 0
 ) -> Any:
@@ -47,7 +56,7 @@ def sb3_trpo(
     from sb3_contrib import TRPO
 
     s = settings if settings is not None else LearnerSettings()
-    return TRPO(
+    model = TRPO(
         "MlpPolicy",
         envs,
         learning_rate=s.value.lr,
@@ -60,6 +69,7 @@ def sb3_trpo(
         target_kl=s.trpo.max_kl,
         **_shared(s, n_steps, seed),
     )
+    return _quiet(model)
 
 
 def sb3_ppo(envs: Any, n_steps: int, settings: LearnerSettings | None = None, seed: int = 0) -> Any:
@@ -72,7 +82,7 @@ def sb3_ppo(envs: Any, n_steps: int, settings: LearnerSettings | None = None, se
     from stable_baselines3 import PPO
 
     s = settings if settings is not None else LearnerSettings()
-    return PPO(
+    model = PPO(
         "MlpPolicy",
         envs,
         learning_rate=s.ppo.lr,
@@ -82,6 +92,7 @@ def sb3_ppo(envs: Any, n_steps: int, settings: LearnerSettings | None = None, se
         ent_coef=0.0,
         **_shared(s, n_steps, seed),
     )
+    return _quiet(model)
 
 
 def sb3_ppo_history(

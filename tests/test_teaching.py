@@ -255,13 +255,17 @@ def test_balancing_teacher_without_student_weight_is_surprise_maximisation():
     assert not with_term.drop(columns="wall_time_s").equals(ours.drop(columns="wall_time_s"))
 
 
-def test_sb3_ppo_history_is_a_per_epoch_table_of_finished_episodes():
+def test_sb3_ppo_history_is_a_per_epoch_table_of_finished_episodes(tmp_path, monkeypatch):
     """The trusted PPO's history (the Fidelity page's PPO check): one row per
-    epoch, each episode counted once, in the epoch in which it ended; bad
-    arguments are refused by name."""
+    epoch, each episode counted once, in the epoch in which it ended; nothing
+    left in the temporary folder; bad arguments are refused by name."""
+    import tempfile
+
     from surprise_lib.reference import sb3_ppo_history
 
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     history = sb3_ppo_history("mountaincar", seed=0, epochs=3, batch_size=1000, num_envs=2)
+    assert not list(tmp_path.glob("SB3-*"))  # stable-baselines3's logger made no folder
     assert list(history.columns) == ["epoch", "teacher_return", "episodes"]
     assert history.epoch.tolist() == [0, 1, 2]
     # 500-step episodes and 500 steps per copy per epoch: unless the car reached
