@@ -89,6 +89,11 @@ class StatusCommand:
 
     out: tyro.conf.Positional[Path] = Path("results")
     """results folder"""
+    only: tuple[str, ...] | None = None
+    """show only runs of these statuses (done, running, stopped, interrupted, failed,
+    pending, unreadable)"""
+    match: str | None = None
+    """show only runs whose folder matches this pattern (e.g. 'halfcheetah/*')"""
 
 
 def _variant_label(config: TeachingConfig) -> str:
@@ -235,15 +240,31 @@ def _dry_run(specs, out: Path, workers: int | None) -> None:
 
 
 def _status(cmd: StatusCommand) -> int:
-    from surprise_lib.status import status_table
+    from fnmatch import fnmatchcase
 
+    from surprise_lib.status import SHOWN_STATUSES, status_table
+
+    unknown = sorted(set(cmd.only or ()) - set(SHOWN_STATUSES))
+    if unknown:
+        raise ValueError(f"--only {', '.join(unknown)}: not one of {', '.join(SHOWN_STATUSES)}")
     table = status_table(cmd.out)
     if table.empty:
         print(f"no runs under {cmd.out}")
         return 0
-    print(table.to_string(index=False))
+    shown = table
+    if cmd.only:
+        shown = shown[shown.status.isin(cmd.only)]
+    if cmd.match:
+        shown = shown[[fnmatchcase(run, cmd.match) for run in shown.run]]
+    if shown.empty:
+        print("no run matches")
+    else:
+        print(shown.round(1).to_string(index=False, na_rep=""))
     counts = table.status.value_counts().to_dict()
-    print("\n" + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())))
+    line = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+    if len(shown) < len(table):
+        line += f" (shown: {len(shown)} of {len(table)} runs)"
+    print("\n" + line)
     return 0
 
 

@@ -11,7 +11,7 @@ import pandas as pd
 from surprise_lib import results
 from surprise_lib.results import ResultsError
 
-__all__ = ["status_table"]
+__all__ = ["SHOWN_STATUSES", "status_table"]
 
 
 def _alive(pid: int | None) -> bool:
@@ -31,11 +31,23 @@ def _last(history: pd.DataFrame, column: str) -> float:
     return float(values.iloc[-1]) if len(values) else float("nan")
 
 
+SHOWN_STATUSES = (*results.STATUSES, "stopped", "unreadable")
+
+
+def _left_min(manifest: dict, status: str) -> float:
+    """Minutes still to run at the run's own pace so far (NaN when done or not begun)."""
+    done, wall = manifest.get("epochs_done") or 0, manifest.get("wall_time_s") or 0.0
+    if status == "done" or done <= 0 or wall <= 0:
+        return float("nan")
+    return round(wall / done * (manifest["epochs"] - done) / 60, 1)
+
+
 def status_table(root: str | os.PathLike) -> pd.DataFrame:
     """One row per run folder under ``root``: run, status, epochs done of all,
-    wall time, last Teacher and Student returns. A run whose manifest says
-    running but whose process on this host is gone shows as "stopped"; a
-    folder that cannot be read shows as "unreadable" with the reason."""
+    wall time, minutes left at the run's pace so far, last Teacher and Student
+    returns. A run whose manifest says running but whose process on this host
+    is gone shows as "stopped"; a folder that cannot be read shows as
+    "unreadable" with the reason."""
     rows = []
     root = Path(root)
     for run_dir in results.run_dirs(root) if root.is_dir() else []:
@@ -60,6 +72,7 @@ def status_table(root: str | os.PathLike) -> pd.DataFrame:
                 "status": status,
                 "epochs": f"{manifest.get('epochs_done') or 0}/{manifest['epochs']}",
                 "wall_time_min": round((manifest.get("wall_time_s") or 0.0) / 60, 1),
+                "left_min": _left_min(manifest, status),
                 "teacher_return": _last(history, "teacher_return"),
                 "student_return": _last(history, "student_return"),
                 "note": (manifest.get("error") or "").strip().splitlines()[-1:][0:1],

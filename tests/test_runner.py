@@ -26,6 +26,7 @@ from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.runner import RunOptions, execute, run_all
 from surprise_lib.settings import nest
+from surprise_lib.status import status_table
 from surprise_lib.sweeps import (
     ETA_GRID_EXPERIMENTS,
     MEASURED_STEPS_PER_SECOND,
@@ -109,6 +110,11 @@ def test_a_stopped_run_resumes_bit_identically(tmp_path: Path, how: str) -> None
     if how == "SIGTERM":
         assert process.returncode == 1
         assert manifest["status"] == "interrupted"
+    row = status_table(tmp_path).set_index("run").loc["halfcheetah-headangle/ours/v/seed0"]
+    assert row.status == {"SIGKILL": "stopped", "SIGTERM": "interrupted"}[how]
+    done = manifest["epochs_done"]
+    pace = manifest["wall_time_s"] / done * (12 - done) / 60
+    assert row.left_min == pytest.approx(pace, abs=0.05) and row.left_min >= 0
     resumed = _start(args, tmp_path)
     resumed.wait(timeout=300)
     assert resumed.returncode == 0, resumed.communicate()
@@ -334,6 +340,15 @@ def test_sweep_exit_status_and_status_table(tmp_path: Path, capsys) -> None:
     assert config.student_env_kwargs == {"x_limit": 1.8}
     assert main(["status", str(out)]) == 0
     assert "cartpole/ours/track-1.8/seed0" in capsys.readouterr().out
+    assert main(["status", str(out), "--only", "done", "--match", "cartpole/*/track-1.8/*"]) == 0
+    listed = capsys.readouterr().out
+    assert "cartpole/ours/track-1.8/seed0" in listed and "(shown:" not in listed
+    assert main(["status", str(out), "--only", "running", "failed"]) == 0
+    assert "no run matches" in (listed := capsys.readouterr().out) and "(shown: 0 of 1" in listed
+    assert main(["status", str(out), "--match", "mountaincar/*"]) == 0
+    assert "no run matches" in capsys.readouterr().out
+    assert main(["status", str(out), "--only", "finished"]) == 2
+    assert "--only finished: not one of" in capsys.readouterr().err
     assert "tiny" in (out / "logs" / "tiny.log").read_text()
     assert main(["sweep", str(sweep_file), "--out", str(out), "--dry-run"]) == 0
     listed = capsys.readouterr().out
