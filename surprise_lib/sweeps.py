@@ -42,9 +42,9 @@ __all__ = [
     "Variant",
     "estimate_seconds",
     "eta_grid_values",
+    "load_sweep",
     "measured_speeds",
     "speed_key",
-    "load_sweep",
 ]
 
 
@@ -142,7 +142,7 @@ class Sweep:
 # cpu=REFERENCE_CPU)``, rounded to 50). Keyed by (environment, method, whether
 # the fast minibatch loops are on). HalfCheetah's TRPO and PPO never ran on
 # that machine; they get the speed of ours, which overstates their cost (on a
-# slower machine they ran at 1.6 and 1.2 times the speed of ours). A key with
+# slower machine, two runs each, they ran at 1.6 and 1.2 times it). A key with
 # no entry (say fast loops for surprise) takes its method's default-path speed.
 # Only used to estimate a sweep's cost before it runs; ``--dry-run`` prefers the
 # speeds of finished runs on the machine it runs on (:func:`measured_speeds`).
@@ -203,7 +203,7 @@ def measured_speeds(
             continue
         wall = manifest.get("wall_time_s")
         if isinstance(wall, int | float) and wall > 0:
-            steps = manifest["epochs_done"] * config.batch_size
+            steps = (manifest.get("epochs_done") or config.epochs) * config.batch_size
             speeds.setdefault(speed_key(config), []).append(steps / wall)
     return {k: (statistics.median(v), len(v)) for k, v in sorted(speeds.items())}
 
