@@ -27,6 +27,12 @@ from surprise_lib.config import TeachingConfig
 
 __all__ = ["main"]
 
+# The statuses ``status --only`` accepts; a test keeps them equal to status.SHOWN_STATUSES
+# (spelled out here so that tyro offers them as choices without importing pandas).
+ShownStatus = Literal[
+    "pending", "running", "done", "failed", "interrupted", "stopped", "unreadable"
+]
+
 
 @dataclass
 class RunCommand:
@@ -89,9 +95,8 @@ class StatusCommand:
 
     out: tyro.conf.Positional[Path] = Path("results")
     """results folder"""
-    only: tuple[str, ...] | None = None
-    """show only runs of these statuses (done, running, stopped, interrupted, failed,
-    pending, unreadable)"""
+    only: tuple[ShownStatus, ...] | None = None
+    """show only runs of these statuses"""
     match: str | None = None
     """show only runs whose folder matches this pattern (e.g. 'halfcheetah/*')"""
 
@@ -242,11 +247,8 @@ def _dry_run(specs, out: Path, workers: int | None) -> None:
 def _status(cmd: StatusCommand) -> int:
     from fnmatch import fnmatchcase
 
-    from surprise_lib.status import SHOWN_STATUSES, status_table
+    from surprise_lib.status import status_table
 
-    unknown = sorted(set(cmd.only or ()) - set(SHOWN_STATUSES))
-    if unknown:
-        raise ValueError(f"--only {', '.join(unknown)}: not one of {', '.join(SHOWN_STATUSES)}")
     table = status_table(cmd.out)
     if table.empty:
         print(f"no runs under {cmd.out}")

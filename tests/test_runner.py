@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+import typing
 from pathlib import Path
 
 import pandas as pd
@@ -20,13 +21,13 @@ import pytest
 import torch
 
 from surprise_lib import results, runner
-from surprise_lib.cli import main
+from surprise_lib.cli import ShownStatus, main
 from surprise_lib.config import METHODS, PAPER_SETTINGS
 from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.runner import RunOptions, execute, run_all
 from surprise_lib.settings import nest
-from surprise_lib.status import status_table
+from surprise_lib.status import SHOWN_STATUSES, status_table
 from surprise_lib.sweeps import (
     ETA_GRID_EXPERIMENTS,
     MEASURED_STEPS_PER_SECOND,
@@ -347,8 +348,11 @@ def test_sweep_exit_status_and_status_table(tmp_path: Path, capsys) -> None:
     assert "no run matches" in (listed := capsys.readouterr().out) and "(shown: 0 of 1" in listed
     assert main(["status", str(out), "--match", "mountaincar/*"]) == 0
     assert "no run matches" in capsys.readouterr().out
-    assert main(["status", str(out), "--only", "finished"]) == 2
-    assert "--only finished: not one of" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as refused:
+        main(["status", str(out), "--only", "finished"])
+    assert refused.value.code == 2
+    err = capsys.readouterr().err
+    assert "finished" in err and all(s in err for s in SHOWN_STATUSES)
     assert "tiny" in (out / "logs" / "tiny.log").read_text()
     assert main(["sweep", str(sweep_file), "--out", str(out), "--dry-run"]) == 0
     listed = capsys.readouterr().out
@@ -531,3 +535,8 @@ def test_measured_speeds_come_from_finished_runs_on_one_cpu(tmp_path: Path, caps
     assert re.search(r"cartpole/ours/default/seed1 +[0-9.]+ min\*", listed)
     assert re.search(r"cartpole/trpo/default/seed1 +[0-9.]+ min\n", listed)
     assert "* 1 of 2 estimates from the speed of 1 finished runs" in listed
+
+
+def test_status_choices_are_the_shown_statuses() -> None:
+    """``status --only`` offers exactly the statuses the table can show."""
+    assert typing.get_args(ShownStatus) == SHOWN_STATUSES
