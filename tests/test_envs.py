@@ -4,6 +4,7 @@ errors, rendering, seeding and the batched implementations."""
 from __future__ import annotations
 
 import math
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -187,6 +188,40 @@ def test_halfcheetah_dynamics_are_gymnasiums_and_reward_is_sparse():
         base.set_state(qpos, qvel)
         _, reward, *_ = ours.step(np.zeros(6, dtype=np.float32))
         assert reward == (1.0 if abs(x) > 5 else 0.0)
+
+
+def test_halfcheetah_vime_variant_rewards_forward_only_at_a_finer_step():
+    """forward_only pays only ahead of x = 5; frame_skip sets the step length."""
+    env = gym.make(HALFCHEETAH, forward_only=True, frame_skip=1.0)  # as the command line gives it
+    env.reset(seed=0)
+    base = env.unwrapped
+    assert base.frame_skip == 1 and base.dt == pytest.approx(0.01)
+    assert gym.make(HALFCHEETAH).unwrapped.dt == pytest.approx(0.05)
+    for x, expect in [(6.0, 1.0), (-6.0, 0.0), (4.0, 0.0)]:
+        qpos = base.data.qpos.copy()
+        qpos[0] = x
+        base.set_state(qpos, base.data.qvel.copy() * 0)
+        assert env.step(np.zeros(6, dtype=np.float32))[1] == expect
+    # One step at frame skip 5 is five steps at frame skip 1.
+    fine, coarse = gym.make(HALFCHEETAH, frame_skip=1), gym.make(HALFCHEETAH, frame_skip=5.0)
+    fine.reset(seed=3), coarse.reset(seed=3)
+    act = np.full(6, 0.5, dtype=np.float32)
+    for _ in range(5):
+        fine_obs = fine.step(act)[0]
+    np.testing.assert_allclose(fine_obs, coarse.step(act)[0], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"forward_only": "yes"}, "forward_only must be True or False, got 'yes'"),
+        ({"frame_skip": 0}, "frame_skip must be an integer >= 1, got 0"),
+        ({"frame_skip": 2.5}, "frame_skip must be an integer >= 1, got 2.5"),
+    ],
+)
+def test_halfcheetah_bad_variant_is_refused(kwargs, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        gym.make(HALFCHEETAH, **kwargs)
 
 
 def test_halfcheetah_head_angle_limit_terminates():

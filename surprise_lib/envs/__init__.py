@@ -4,7 +4,7 @@ Importing this module registers, with gymnasium:
 
 - ``surprise_lib/SparseMountainCar-v0`` (``power``)
 - ``surprise_lib/CartPoleSwingUp-v0`` (``x_limit``, ``pole_mass``)
-- ``surprise_lib/SparseHalfCheetah-v0`` (``head_angle_limit``)
+- ``surprise_lib/SparseHalfCheetah-v0`` (``head_angle_limit``, ``forward_only``, ``frame_skip``)
 
 each with 500-step episodes. The two classic-control tasks also have a
 batched numpy implementation registered as their ``vector_entry_point``::

@@ -6,10 +6,12 @@ running reward by a sparse one, 1 on every step where the root is more than
 5 m from the origin (``|qpos[0]| > 5``, either direction, as in the authors'
 code) and 0 otherwise, with no control cost.
 
-Knob. ``head_angle_limit`` (radians, or ``None`` for no limit) ends the
+Knobs. ``head_angle_limit`` (radians, or ``None`` for no limit) ends the
 episode as soon as the torso pitch ``|qpos[2]|`` exceeds it: the paper's
 Student may not tip its head more than 1 rad, while its Teacher may flip
-freely.
+freely. ``forward_only=True`` rewards only ``qpos[0] > 5`` and
+``frame_skip=1`` makes one step 0.01 s: together they give the sparser task of
+VIME, which the paper cites, where the defaults give the authors' code's.
 
 Observation. gymnasium's default v5 observation (17 numbers) leaves out the
 root x position, so the reward is not a function of the observation alone;
@@ -23,10 +25,18 @@ from typing import Any
 import gymnasium as gym
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
-from surprise_lib.checks import no_unknown, positive, positive_or_none
+from surprise_lib.checks import integer, is_real, no_unknown, positive, positive_or_none
 
 DISTANCE = 5.0
-_KWARGS = ("head_angle_limit", "reset_noise_scale", "render_mode", "width", "height")
+_KWARGS = (
+    "head_angle_limit",
+    "forward_only",
+    "frame_skip",
+    "reset_noise_scale",
+    "render_mode",
+    "width",
+    "height",
+)
 
 
 class SparseHalfCheetahEnv(gym.Wrapper):
@@ -36,6 +46,11 @@ class SparseHalfCheetahEnv(gym.Wrapper):
     Args:
         head_angle_limit: ``None`` (no limit) or the largest allowed torso
             pitch in radians, > 0 (the paper's Student: 1.0).
+        forward_only: ``False`` pays while ``|qpos[0]| > 5`` (the authors'
+            code), ``True`` only while ``qpos[0] > 5`` (VIME's task).
+        frame_skip: MuJoCo steps of 0.01 s per environment step, a whole
+            number >= 1 (HalfCheetah-v5's and the authors' code's 5; VIME's 1;
+            1.0 is taken as 1, so the command line's numbers work).
         reset_noise_scale: HalfCheetah-v5's start-state noise (default 0.1).
         render_mode: ``None`` or ``"rgb_array"`` (headless with ``MUJOCO_GL=egl``).
         width, height: size of rendered frames in pixels.
@@ -44,6 +59,8 @@ class SparseHalfCheetahEnv(gym.Wrapper):
     def __init__(
         self,
         head_angle_limit: float | None = None,
+        forward_only: bool = False,
+        frame_skip: int = 5,
         reset_noise_scale: float = 0.1,
         render_mode: str | None = None,
         width: int = 480,
@@ -52,11 +69,18 @@ class SparseHalfCheetahEnv(gym.Wrapper):
     ) -> None:
         no_unknown("SparseHalfCheetah", unknown, _KWARGS)
         self.head_angle_limit = positive_or_none("head_angle_limit", head_angle_limit)
+        if not isinstance(forward_only, bool):
+            raise ValueError(f"forward_only must be True or False, got {forward_only!r}")
+        self.forward_only = forward_only
+        if is_real(frame_skip) and float(frame_skip).is_integer():
+            frame_skip = int(frame_skip)
+        frame_skip = integer("frame_skip", frame_skip)
         reset_noise_scale = positive("reset_noise_scale", reset_noise_scale)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         super().__init__(
             HalfCheetahEnv(
+                frame_skip=frame_skip,
                 reset_noise_scale=reset_noise_scale,
                 render_mode=render_mode,
                 width=width,
@@ -68,7 +92,7 @@ class SparseHalfCheetahEnv(gym.Wrapper):
         obs, dense_reward, terminated, truncated, info = self.env.step(action)
         qpos = self.env.unwrapped.data.qpos
         x, pitch = float(qpos[0]), float(qpos[2])
-        reward = 1.0 if abs(x) > DISTANCE else 0.0
+        reward = 1.0 if (x if self.forward_only else abs(x)) > DISTANCE else 0.0
         if self.head_angle_limit is not None and abs(pitch) > self.head_angle_limit:
             terminated = True
         info = {**info, "dense_reward": dense_reward, "torso_pitch": pitch}
