@@ -236,6 +236,13 @@ _RAW_ANGLE = {"teacher_env_kwargs": {"raw_angle": True}, "student_env_kwargs": {
 # Teacher's half-length, 2.4 m, where the paper's Teacher has 3.6 m).
 _SHORT_TRACK = {"teacher_env_kwargs": {"x_limit": 2.4}, "student_env_kwargs": {"x_limit": 2.4}}
 
+# VIME's sparser HalfCheetah (forward only, 0.01 s steps), which the paper cites,
+# where the authors' code (and fig1) pays |x| > 5 at 0.05 s steps; both agents.
+_VIME_REWARD = {
+    "teacher_env_kwargs": {"forward_only": True, "frame_skip": 1},
+    "student_env_kwargs": {"forward_only": True, "frame_skip": 1},
+}
+
 # The eta grid: each weight at 0 and at 0.1, 1, 3 and 10 times the paper's
 # value for the task, so the paper's cell is on the grid and the grid spans it
 # by an order of magnitude either way.
@@ -326,6 +333,14 @@ SWEEPS: dict[str, Sweep] = {
             CLASSIC_SEEDS,
             variants=(Variant(), Variant("track-2.4", _SHORT_TRACK)),
             description="the cart-pole with identical agents on the 3.6 m track against 2.4 m",
+        ),
+        Sweep(
+            "halfcheetah-reward",
+            ("halfcheetah",),
+            ("ours", "surprise", "trpo", "ppo"),
+            CHEETAH_SEEDS,
+            variants=(Variant(), Variant("vime-reward", _VIME_REWARD)),
+            description="HalfCheetah with identical agents on the code's reward against VIME's",
         ),
         Sweep(
             "eta-grid",

@@ -440,6 +440,13 @@ def test_named_sweeps_expand_and_share_folders() -> None:
     for path in shared:
         assert fig2[path].config == fidelity[path].config
     assert len(load_sweep("fig1").runs()) == 2 * 4 * 10 + 4 * 5
+    reward = load_sweep("halfcheetah-reward").runs()
+    vime = [s for s in reward if s.config.teacher_env_kwargs.get("forward_only")]
+    assert len(reward) == 40 and len(vime) == 20
+    assert all(s.config.student_env_kwargs == s.config.teacher_env_kwargs for s in vime)
+    assert {s.path for s in reward} - {s.path for s in vime} <= {
+        s.path for s in load_sweep("fig1").runs()
+    }
     grid = load_sweep("eta-grid").runs()
     assert len(grid) == 2 * 25 * 3
     for experiment in ETA_GRID_EXPERIMENTS:
@@ -540,3 +547,15 @@ def test_measured_speeds_come_from_finished_runs_on_one_cpu(tmp_path: Path, caps
 def test_status_choices_are_the_shown_statuses() -> None:
     """``status --only`` offers exactly the statuses the table can show."""
     assert typing.get_args(ShownStatus) == SHOWN_STATUSES
+
+
+def test_every_named_sweep_is_documented() -> None:
+    """The README, the appendix's table and ``sweep --help`` name every named sweep."""
+    import surprise_lib.cli
+
+    root = Path(__file__).resolve().parents[1]
+    readme = " ".join((root / "README.md").read_text().split())
+    appendix = (root / "book" / "reproducing.md").read_text()
+    helptext = " ".join(surprise_lib.cli.SweepCommand.__doc__.split())
+    for name in SWEEPS:
+        assert name in readme and f"| `{name}` |" in appendix and name in helptext, name
