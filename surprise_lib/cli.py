@@ -10,7 +10,8 @@ nested settings, each with its doc line as help and its type checked::
     surprise-lib status results
 
 Exit status: 0 when every requested run finished, 1 when one failed or was
-interrupted, 2 for a bad command line or configuration.
+interrupted (or the reader of the output left, as ``| head`` does), 2 for a bad
+command line or configuration.
 """
 
 from __future__ import annotations
@@ -279,14 +280,16 @@ def main(argv: list[str] | None = None) -> int:
             prog="surprise-lib",
             description=__doc__.split("\n\n")[0],
         )
-        if isinstance(cmd, RunCommand):
-            return _run(cmd)
-        if isinstance(cmd, SweepCommand):
-            return _sweep(cmd)
-        return _status(cmd)
+        commands = {RunCommand: _run, SweepCommand: _sweep, StatusCommand: _status}
+        code = commands[type(cmd)](cmd)
+        sys.stdout.flush()  # inside the try: a closed pipe is reported here, not at exit
+        return code
     except ValueError as err:
         print(f"surprise-lib: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `surprise-lib status | head`: the reader left
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
 
 
 if __name__ == "__main__":

@@ -559,3 +559,17 @@ def test_every_named_sweep_is_documented() -> None:
     helptext = " ".join(surprise_lib.cli.SweepCommand.__doc__.split())
     for name in SWEEPS:
         assert name in readme and f"| `{name}` |" in appendix and name in helptext, name
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path: Path) -> None:
+    """`surprise-lib status | head` must not end in a traceback when head leaves."""
+    read, write = os.pipe()
+    os.close(read)
+    done = subprocess.run(
+        [sys.executable, "-m", "surprise_lib", "status", str(tmp_path)],
+        stdout=write,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    os.close(write)
+    assert done.returncode == 1 and done.stderr == "", done.stderr
