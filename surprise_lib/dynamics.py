@@ -21,6 +21,10 @@ listed on the Fidelity notes page:
   the model as buffers), the change ``s' - s`` as target, and bounds of
   [-10, 0.5] in standardised units, which lets the model become confident.
 
+Both are fitted on the paper's schedule (10 Adam steps on minibatches of 256,
+one optimiser kept); :data:`AUTHORS_CODE_FIT` is the authors' regressor on
+their code's schedule (30 steps of 64, a new optimiser for every fit).
+
 ``model(obs, act)`` returns a ``torch.distributions`` distribution in the
 original observation units; ``model.fit(obs, act, next_obs)`` stores the
 transitions in a bounded replay and takes a few Adam steps on the NLL.
@@ -43,6 +47,7 @@ from surprise_lib.replay import Replay
 from surprise_lib.settings import Settings, setting
 
 __all__ = [
+    "AUTHORS_CODE_FIT",
     "AUTHORS_MODEL",
     "BOOK_MODEL",
     "DynamicsSettings",
@@ -137,6 +142,9 @@ class DynamicsSettings(Settings):
 AUTHORS_MODEL = DynamicsSettings()
 #: The book's sharper model: standardised, change of state, bounds [-10, 0.5].
 BOOK_MODEL = DynamicsSettings(predict_delta=True, standardise=True, log_var_bounds=(-10.0, 0.5))
+#: The authors' model fitted on their code's schedule instead of the paper's:
+#: 30 Adam steps on minibatches of 64, a new optimiser for every fit.
+AUTHORS_CODE_FIT = DynamicsSettings(steps_per_fit=30, batch_size=64, fresh_optimizer=True)
 
 
 class GaussianDynamics(nn.Module):

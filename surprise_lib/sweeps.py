@@ -29,7 +29,7 @@ from typing import Any
 
 from surprise_lib import checks
 from surprise_lib.config import METHODS, PAPER_SETTINGS, TeachingConfig
-from surprise_lib.dynamics import BOOK_MODEL
+from surprise_lib.dynamics import AUTHORS_CODE_FIT, BOOK_MODEL
 from surprise_lib.envs import CARTPOLE, EXPERIMENTS, HALFCHEETAH, MOUNTAINCAR
 from surprise_lib.settings import nest
 
@@ -314,9 +314,16 @@ SWEEPS: dict[str, Sweep] = {
             ("mountaincar-power",),
             ("ours", "surprise"),
             CLASSIC_SEEDS,
-            variants=(Variant(), Variant("book-model", {"dynamics": BOOK_MODEL.to_dict()})),
+            variants=(
+                Variant(),
+                Variant("book-model", {"dynamics": BOOK_MODEL.to_dict()}),
+                Variant("authors-fit", {"dynamics": AUTHORS_CODE_FIT.to_dict()}),
+            ),
             snapshots={"mountaincar-power": (0, 100, 200)},
-            description="the authors' dynamics model against the book's sharper one",
+            description=(
+                "the authors' dynamics model against the book's sharper one, "
+                "and fitted on the authors' code's schedule"
+            ),
         ),
         Sweep(
             "cartpole-angle",

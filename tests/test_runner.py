@@ -439,6 +439,11 @@ def test_named_sweeps_expand_and_share_folders() -> None:
     assert len(shared) == 20  # mountaincar-power x ours, surprise x 10 seeds
     for path in shared:
         assert fig2[path].config == fidelity[path].config
+    assert len(fidelity) == 60
+    code_fit = [s.config.dynamics for s in fidelity.values() if s.variant == "authors-fit"]
+    assert len(code_fit) == 20
+    assert all(d.fresh_optimizer and (d.steps_per_fit, d.batch_size) == (30, 64) for d in code_fit)
+    assert all(not d.predict_delta and not d.standardise for d in code_fit)
     assert len(load_sweep("fig1").runs()) == 2 * 4 * 10 + 4 * 5
     reward = load_sweep("halfcheetah-reward").runs()
     vime = [s for s in reward if s.config.teacher_env_kwargs.get("forward_only")]
