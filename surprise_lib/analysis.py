@@ -11,6 +11,7 @@ again, for pictures of what the Teacher demonstrated.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -89,7 +90,11 @@ def compare(a: pd.Series, b: pd.Series, *, resamples: int = 10_000, seed: int = 
     if x.std() == 0 and y.std() == 0:
         p = 1.0 if x.mean() == y.mean() else 0.0  # no spread: the test is undefined
     else:
-        p = float(stats.ttest_ind(x, y, equal_var=False).pvalue)
+        with warnings.catch_warnings():
+            # One arm without spread (every seed at the goal) is a legitimate
+            # Welch test; scipy warns that such data are "nearly identical".
+            warnings.filterwarnings("ignore", "Precision loss", RuntimeWarning)
+            p = float(stats.ttest_ind(x, y, equal_var=False).pvalue)
     return Comparison(
         float(x.mean()), float(x.std(ddof=1)), len(x),
         float(y.mean()), float(y.std(ddof=1)), len(y),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -54,6 +55,20 @@ def test_compare_is_welchs_test_with_a_bootstrap_interval():
     assert analysis.compare(same, same).verdict(True) == "inconclusive"
     with pytest.raises(ValueError, match="at least 2 seeds"):
         analysis.compare(a[:1], b)
+
+
+def test_compare_takes_an_arm_without_spread_quietly():
+    """Every seed at the goal is common; Welch's test then has the other arm's
+    degrees of freedom, and no warning reaches the page."""
+    from scipy import stats
+
+    a, b = pd.Series([0.0, 100.0, 0.0, 100.0, 100.0]), pd.Series([100.0] * 5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = analysis.compare(a, b)
+    t = (a.mean() - 100.0) / math.sqrt(a.var(ddof=1) / len(a))
+    assert result.p_value == pytest.approx(2 * stats.t.sf(abs(t), len(a) - 1), rel=1e-9)
+    assert result.std_b == 0.0
 
 
 def test_replay_runs_a_saved_teacher_snapshot(tmp_path):
