@@ -227,14 +227,29 @@ def _load_checkpoint(run_dir: Path, spec: RunSpec, restart: bool) -> dict[str, A
     raise ResultsError(f"{path} {problem}; pass restart to discard it and start again")
 
 
-def _save_snapshot(run_dir: Path, loop, epoch: int) -> None:
+def _save_policy(run_dir: Path, name: str, policy) -> str:
+    """Write ``policy``'s state dict to ``policies/<name>.pt``; returns the file name."""
     import io
 
     import torch
 
     buffer = io.BytesIO()
-    torch.save(loop.teacher.policy.state_dict(), buffer)
-    write_atomic(run_dir / "policies" / f"teacher_epoch{epoch}.pt", buffer.getvalue())
+    torch.save(policy.state_dict(), buffer)
+    write_atomic(run_dir / "policies" / f"{name}.pt", buffer.getvalue())
+    return f"{name}.pt"
+
+
+def _save_snapshot(run_dir: Path, loop, epoch: int) -> None:
+    _save_policy(run_dir, f"teacher_epoch{epoch}", loop.teacher.policy)
+
+
+def _save_final_policies(run_dir: Path, loop) -> list[str]:
+    """The trained Teacher's policy and, where there is one, the Student's, kept
+    so that a reader can watch them (:mod:`surprise_lib.render`)."""
+    saved = [_save_policy(run_dir, "teacher_final", loop.teacher.policy)]
+    if loop.student is not None:
+        saved.append(_save_policy(run_dir, "student_final", loop.student))
+    return saved
 
 
 def _checkpoint(run_dir: Path, spec: RunSpec, loop) -> None:
@@ -252,8 +267,11 @@ def _checkpoint(run_dir: Path, spec: RunSpec, loop) -> None:
     write_atomic(run_dir / CHECKPOINT, buffer.getvalue())
 
 
-def _write_progress(run_dir: Path, spec: RunSpec, loop, status: str, started: str) -> str:
-    """history.csv, then the manifest that vouches for it; returns the CSV text."""
+def _write_progress(
+    run_dir: Path, spec: RunSpec, loop, status: str, started: str, **more: Any
+) -> str:
+    """history.csv, then the manifest that vouches for it (with ``more`` in it);
+    returns the CSV text."""
     text = results.history_csv(loop.history())
     write_atomic(run_dir / "history.csv", text)
     rows = loop.rows
@@ -265,6 +283,7 @@ def _write_progress(run_dir: Path, spec: RunSpec, loop, status: str, started: st
         "wall_time_s": wall,
         "steps_per_second": steps / wall if wall > 0 else None,
         "history_sha256": results.sha256(text),
+        **more,
     }
     if status == "done":
         extra["ended"] = results.now()
@@ -321,8 +340,9 @@ def _train(spec: RunSpec, run_dir: Path, options: RunOptions, stop: list[bool]) 
         raise _Stop
     if cfg.epochs in snapshots:
         _save_snapshot(run_dir, loop, cfg.epochs)
+    final_policies = _save_final_policies(run_dir, loop)
     bar.close()
-    _write_progress(run_dir, spec, loop, "done", started)
+    _write_progress(run_dir, spec, loop, "done", started, final_policies=final_policies)
     (run_dir / CHECKPOINT).unlink(missing_ok=True)
 
 

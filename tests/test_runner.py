@@ -129,9 +129,16 @@ def test_finished_runs_are_skipped_and_snapshots_saved(tmp_path: Path) -> None:
     first = execute(s, tmp_path)
     assert first.status == "done"
     policies = sorted(p.name for p in (tmp_path / s.path / "policies").iterdir())
-    assert policies == ["teacher_epoch0.pt", "teacher_epoch2.pt", "teacher_epoch4.pt"]
+    assert policies == [
+        "student_final.pt", "teacher_epoch0.pt", "teacher_epoch2.pt", "teacher_epoch4.pt",
+        "teacher_final.pt",
+    ]  # fmt: skip
     state = torch.load(tmp_path / s.path / "policies/teacher_epoch4.pt", weights_only=True)
     assert "mean_net.0.weight" in state
+    final = torch.load(tmp_path / s.path / "policies/teacher_final.pt", weights_only=True)
+    assert all(torch.equal(final[k], state[k]) for k in state)  # epoch 4 is the last
+    manifest = results.read_manifest(tmp_path / s.path)
+    assert manifest["final_policies"] == ["teacher_final.pt", "student_final.pt"]
     stamp = (tmp_path / s.path / "history.csv").stat().st_mtime_ns
     again = execute(s, tmp_path)
     assert again.status == "skipped"
@@ -140,6 +147,25 @@ def test_finished_runs_are_skipped_and_snapshots_saved(tmp_path: Path) -> None:
     with pytest.MonkeyPatch.context() as m:
         m.setattr(runner, "_claim", lambda run_dir: pytest.fail("a finished run was locked"))
         assert execute(s, tmp_path).status == "skipped"
+
+
+def test_final_policies_are_the_trained_agents(tmp_path: Path) -> None:
+    """The kept policies are the Teacher and Student a run ends with (a
+    baseline has no Student, so keeps the Teacher's only)."""
+    s = spec(seed=2)
+    assert execute(s, tmp_path).status == "done"
+    loop = TeachingLoop(s.config)
+    for _ in range(s.config.epochs):
+        loop.epoch()
+    folder = tmp_path / s.path / "policies"
+    for name, module in (("teacher_final", loop.teacher.policy), ("student_final", loop.student)):
+        saved = torch.load(folder / f"{name}.pt", weights_only=True)
+        assert saved.keys() == module.state_dict().keys()
+        assert all(torch.equal(saved[k], v) for k, v in module.state_dict().items())
+    baseline = spec(seed=2, method="trpo")
+    assert execute(baseline, tmp_path).status == "done"
+    kept = sorted(p.name for p in (tmp_path / baseline.path / "policies").iterdir())
+    assert kept == ["teacher_final.pt"]
 
 
 def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> None:
