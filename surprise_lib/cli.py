@@ -68,6 +68,8 @@ class SweepCommand:
     """results folder"""
     seeds: tuple[int, ...] | None = None
     """replace the sweep's seeds"""
+    stage: int | None = None
+    """a planned sweep's stages 1 .. K only (its seeds 0 .. K x stage size - 1)"""
     experiments: tuple[str, ...] | None = None
     """run only these experiments of the sweep (e.g. cartpole)"""
     workers: int | None = None
@@ -88,6 +90,17 @@ class SweepCommand:
     of the same configuration are kept)"""
     progress: bool | None = None
     """show the overall progress bar; default: when the output is a terminal"""
+
+
+@dataclass
+class PlanCommand:
+    """Where pre-registered sequential sweeps stand: each test at its last complete
+    stage, its boundary and decision, and the command that runs the next stage."""
+
+    plans: tyro.conf.Positional[tuple[Path, ...]]
+    """sweep files with a [plan] table"""
+    out: Path = Path("results")
+    """results folder"""
 
 
 @dataclass
@@ -159,10 +172,18 @@ def _run(cmd: RunCommand) -> int:
 def _sweep(cmd: SweepCommand) -> int:
     from surprise_lib.results import now
     from surprise_lib.runner import RunOptions, run_all
+    from surprise_lib.sequential import stage_seeds
     from surprise_lib.sweeps import load_sweep
 
     sweep = load_sweep(cmd.sweep)
-    specs = sweep.runs(cmd.seeds)
+    seeds = cmd.seeds
+    if cmd.stage is not None:
+        if sweep.plan is None:
+            raise ValueError(f"--stage needs a sweep with a [plan]; {sweep.name!r} has none")
+        if seeds is not None:
+            raise ValueError("give --stage or --seeds, not both")
+        seeds = stage_seeds(sweep.plan, cmd.stage)
+    specs = sweep.runs(seeds)
     if cmd.experiments is not None:
         unknown = sorted(set(cmd.experiments) - set(sweep.experiments))
         if unknown:
@@ -271,16 +292,52 @@ def _status(cmd: StatusCommand) -> int:
     return 0
 
 
+def _plan(cmd: PlanCommand) -> int:
+    from surprise_lib import results
+    from surprise_lib.sequential import look
+    from surprise_lib.sweeps import load_sweep
+
+    table = results.load(cmd.out) if cmd.out.is_dir() else None
+    if table is None:
+        raise ValueError(f"no results folder {cmd.out}")
+    for path in cmd.plans:
+        sweep = load_sweep(str(path))
+        if sweep.plan is None:
+            raise ValueError(f"{path}: no [plan] table")
+        looked = look(sweep.plan, table)
+        print(
+            f"{sweep.name} ({sweep.plan.experiment}; stages of {sweep.plan.stage_size} "
+            f"seeds per arm, at most {sweep.plan.max_seeds}):"
+        )
+        print(looked.round(4).to_string(index=False, na_rep=""))
+        primary = looked[looked.primary].iloc[0]
+        if primary.decision == "continue":
+            print(
+                f"next: surprise-lib sweep {path} --stage {int(primary.stage) + 1} --out {cmd.out}"
+            )
+        else:
+            print(f"stopped at stage {int(primary.stage)}: {primary.decision}")
+        print()
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``surprise-lib`` console script."""
     try:
         cmd = tyro.extras.subcommand_cli_from_dict(
-            {"run": RunCommand, "sweep": SweepCommand, "status": StatusCommand},
+            {
+                "run": RunCommand,
+                "sweep": SweepCommand,
+                "status": StatusCommand,
+                "plan": PlanCommand,
+            },
             args=argv,
             prog="surprise-lib",
             description=__doc__.split("\n\n")[0],
         )
-        commands = {RunCommand: _run, SweepCommand: _sweep, StatusCommand: _status}
+        commands = {
+            RunCommand: _run, SweepCommand: _sweep, StatusCommand: _status, PlanCommand: _plan,
+        }  # fmt: skip
         code = commands[type(cmd)](cmd)
         sys.stdout.flush()  # inside the try: a closed pipe is reported here, not at exit
         return code

@@ -31,6 +31,7 @@ from surprise_lib import checks
 from surprise_lib.config import METHODS, PAPER_SETTINGS, TeachingConfig
 from surprise_lib.dynamics import AUTHORS_CODE_FIT, BOOK_MODEL
 from surprise_lib.envs import CARTPOLE, EXPERIMENTS, HALFCHEETAH, MOUNTAINCAR
+from surprise_lib.sequential import Plan, plan_from_dict
 from surprise_lib.settings import nest
 
 __all__ = [
@@ -105,6 +106,7 @@ class Sweep:
     variants_by_experiment: dict[str, tuple[Variant, ...]] = field(default_factory=dict)
     snapshots: dict[str, tuple[int, ...]] = field(default_factory=dict)
     description: str = ""
+    plan: Plan | None = None  # a pre-registered stopping rule (surprise_lib.sequential)
 
     def runs(self, seeds: tuple[int, ...] | None = None) -> list[RunSpec]:
         """Every run, configurations built and checked (``seeds`` replaces the sweep's)."""
@@ -395,7 +397,7 @@ def load_sweep(name_or_file: str) -> Sweep:
 def sweep_from_dict(data: dict[str, Any], source: str = "sweep") -> Sweep:
     allowed = {
         "name", "experiments", "methods", "seeds", "variants", "base",
-        "seeds_by_experiment", "snapshots", "description",
+        "seeds_by_experiment", "snapshots", "description", "plan",
     }  # fmt: skip
     unknown = sorted(set(data) - allowed)
     if unknown:
@@ -410,11 +412,18 @@ def sweep_from_dict(data: dict[str, Any], source: str = "sweep") -> Sweep:
         if not isinstance(v, dict) or set(v) - {"label", "changes"}:
             raise ValueError(f"{source}: variants[{i}] must be a table of label and changes")
         variants.append(Variant(v.get("label", "default"), dict(_flatten(v.get("changes", {})))))
+    plan = None
+    if "plan" in data:
+        if len(data["experiments"]) != 1:
+            raise ValueError(f"{source}: a sweep with a plan has exactly one experiment")
+        plan = plan_from_dict(data["plan"], data["experiments"][0], source)
+    seeds = tuple(range(plan.max_seeds)) if plan else (0, 1, 2)
     return Sweep(
         name=str(data["name"]),
         experiments=tuple(data["experiments"]),
         methods=tuple(data["methods"]),
-        seeds=tuple(data.get("seeds", (0, 1, 2))),
+        seeds=tuple(data.get("seeds", seeds)),
+        plan=plan,
         variants=tuple(variants),
         base=dict(_flatten(data.get("base", {}))),
         seeds_by_experiment={k: tuple(v) for k, v in data.get("seeds_by_experiment", {}).items()},

@@ -1,0 +1,243 @@
+"""Pre-registered sequential sweeps: stages of seeds, and when to stop.
+
+A claim that ten seeds per arm cannot decide gets a *plan*, committed before
+its runs: a sweep file (the runs of every stage) with a ``[plan]`` table (the
+stopping rule). Seeds are added in stages of ``stage_size`` per arm, up to
+``max_seeds``; after each stage the comparison is looked at, and the sweep
+stops as soon as it crosses a group-sequential boundary. The boundaries
+spend the overall two-sided 5 % of a false difference over the looks with
+the O'Brien–Fleming-type spending function of Lan and DeMets,
+
+    alpha_side(t) = 2 - 2 Phi(z_{1 - alpha/4} / sqrt(t))      (each side),
+
+where ``t`` is the share of the maximum seeds seen so far, so early looks
+need overwhelming evidence and the last look needs little more than a fixed
+5 % test. :func:`boundaries` computes them by the recursive numerical
+integration of Armitage, McPherson and Rowe (the classical method behind
+group-sequential software), exactly enough to reproduce the published
+values (4.877, 3.357, 2.680, 2.290, 2.031 for five equal looks).
+
+Stage ``k`` uses the seeds ``0 .. k * stage_size - 1`` (only complete stages
+count, so a half-finished stage changes nothing). Each test of a plan is a
+Welch comparison of one statistic per seed (:func:`surprise_lib.analysis.per_seed`)
+between two arms, turned into a z value through its p-value:
+
+- ``kind = "difference"``: crossing ``|z| >= c_k`` stops the test; the
+  difference is then *reproduced* when its sign is the paper's ``direction``
+  and *contradicted* otherwise; at the last stage without a crossing it is
+  *inconclusive*;
+- ``kind = "equivalence"``: two one-sided Welch tests against ``±margin``
+  (TOST) at the look's one-sided level ``1 - Phi(c_k)``; both passing means
+  *equivalent*; a crossing of the difference boundary means *contradicted*.
+
+A plan's sweep stops when its ``primary`` test is decided, or at
+``max_seeds``; its other tests are read at the same looks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import brentq
+from scipy.stats import norm
+
+from surprise_lib import checks
+
+__all__ = ["Plan", "PlanTest", "boundaries", "look", "plan_from_dict", "stage_seeds"]
+
+KINDS = ("difference", "equivalence")
+DIRECTIONS = ("greater", "less")
+
+
+def boundaries(fractions, alpha: float = 0.05, points: int = 2001) -> np.ndarray:
+    """Two-sided z boundaries at the looks ``fractions`` (increasing, in (0, 1]).
+
+    Each side spends ``alpha / 2`` with the O'Brien–Fleming-type function
+    ``2 - 2 Phi(z_{1-alpha/4} / sqrt(t))``; the probability of crossing
+    either boundary at some look, when there is no difference, is ``alpha``
+    at ``t = 1``. ``points`` is the integration grid per look.
+    """
+    t = np.asarray(fractions, dtype=float)
+    if t.ndim != 1 or len(t) == 0 or np.any(np.diff(t) <= 0) or t[0] <= 0 or t[-1] > 1:
+        raise ValueError(f"fractions must increase within (0, 1]; got {list(t)}")
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must lie in (0, 1); got {alpha}")
+    spent = 2 - 2 * norm.cdf(norm.ppf(1 - alpha / 4) / np.sqrt(t))  # per side, cumulative
+    c = np.empty(len(t))
+    c[0] = norm.ppf(1 - spent[0])
+    grid = np.linspace(-c[0], c[0], points)
+    density = norm.pdf(grid)  # of Z_1 on the continuation region
+    for k in range(1, len(t)):
+        # Z_k given Z_{k-1} = u is normal with mean r u and sd s (Brownian motion).
+        r = math.sqrt(t[k - 1] / t[k])
+        s = math.sqrt(1 - r * r)
+        weights = np.full(points, grid[1] - grid[0])
+        weights[[0, -1]] /= 2  # trapezoid rule
+        mass = weights * density
+        target = spent[k] - spent[k - 1]
+        c[k] = brentq(_excess, 0.0, 40.0, args=(mass, grid, r, s, target))
+        new = np.linspace(-c[k], c[k], points)
+        density = mass @ norm.pdf((new[None, :] - r * grid[:, None]) / s) / s
+        grid = new
+    return c
+
+
+def _excess(ck: float, mass, grid, r: float, s: float, target: float) -> float:
+    """Probability of first crossing the upper boundary ``ck`` now, less ``target``."""
+    return float(mass @ norm.sf((ck - r * grid) / s)) - target
+
+
+@dataclass(frozen=True)
+class PlanTest:
+    """One comparison a plan looks at after each stage."""
+
+    claim: str  # C1 ... C4
+    label: str  # what is compared, in words
+    who: str  # teacher or student
+    statistic: str  # a history column, averaged per seed over the last epochs
+    arm_a: str  # method of the first arm
+    arm_b: str  # method of the second arm
+    variant_a: str = "default"
+    variant_b: str = "default"
+    kind: str = "difference"
+    direction: str | None = None  # the paper's: "greater" means a > b
+    margin: float | None = None  # equivalence margin, in the statistic's units
+    last: int = 20  # epochs averaged per seed
+    primary: bool = False
+
+    def __post_init__(self) -> None:
+        checks.one_of("kind", self.kind, KINDS)
+        checks.one_of("who", self.who, ("teacher", "student"))
+        if self.kind == "difference" and self.direction not in DIRECTIONS:
+            raise ValueError(
+                f"{self.label}: a difference test needs direction one of {DIRECTIONS}; "
+                f"got {self.direction!r}"
+            )
+        if self.kind == "equivalence" and not (self.margin and self.margin > 0):
+            raise ValueError(f"{self.label}: an equivalence test needs a margin > 0")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The stopping rule of one pre-registered sweep (its ``[plan]`` table)."""
+
+    experiment: str
+    tests: tuple[PlanTest, ...]
+    stage_size: int = 10
+    max_seeds: int = 10
+    alpha: float = 0.05
+    registered: str = ""
+    note: str = ""
+    stages: tuple[int, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        checks.integer("stage_size", self.stage_size)
+        checks.integer("max_seeds", self.max_seeds)
+        if self.stage_size < 2 or self.max_seeds < self.stage_size:
+            raise ValueError(
+                f"need 2 <= stage_size <= max_seeds; got {self.stage_size}, {self.max_seeds}"
+            )
+        if sum(t.primary for t in self.tests) != 1:
+            raise ValueError("a plan needs exactly one primary test")
+        sizes = list(range(self.stage_size, self.max_seeds, self.stage_size))
+        object.__setattr__(self, "stages", (*sizes, self.max_seeds))
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """The z boundary of each stage."""
+        return boundaries([n / self.max_seeds for n in self.stages], self.alpha)
+
+
+def plan_from_dict(data: dict[str, Any], experiment: str, source: str = "plan") -> Plan:
+    """A :class:`Plan` from a sweep file's ``[plan]`` table."""
+    data = dict(data)
+    tests = data.pop("tests", [])
+    allowed = {"stage_size", "max_seeds", "alpha", "registered", "note"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ValueError(f"{source}: unknown plan key(s) {unknown}; allowed: {sorted(allowed)}")
+    try:
+        parsed = tuple(PlanTest(**t) for t in tests)
+    except TypeError as err:
+        raise ValueError(f"{source}: bad [[plan.tests]] entry ({err})") from None
+    return Plan(experiment=experiment, tests=parsed, **data)
+
+
+def stage_seeds(plan: Plan, stage: int) -> tuple[int, ...]:
+    """The seeds of stages 1 .. ``stage`` (each arm runs all of them)."""
+    if not 1 <= stage <= len(plan.stages):
+        raise ValueError(f"stage must be 1 .. {len(plan.stages)}; got {stage}")
+    return tuple(range(plan.stages[stage - 1]))
+
+
+def _arm(stats: pd.Series, plan: Plan, method: str, variant: str) -> pd.Series:
+    key = (plan.experiment, method, variant)
+    try:
+        return stats.xs(key, level=["experiment", "method", "variant"])
+    except KeyError:
+        return stats.iloc[:0]
+
+
+def look(plan: Plan, table: pd.DataFrame) -> pd.DataFrame:
+    """Each test of ``plan`` at the last complete stage of ``table`` (the
+    long table of :func:`surprise_lib.results.load`): one row per test with
+    the stage, seeds per arm, difference, p-value, z, boundary and decision
+    (reproduced, contradicted, equivalent, inconclusive or continue)."""
+    from scipy.stats import ttest_ind
+
+    from surprise_lib.analysis import per_seed
+
+    bounds = plan.bounds
+    rows = []
+    for test in plan.tests:
+        stats = per_seed(table, test.statistic, last=test.last)
+        a_all = _arm(stats, plan, test.arm_a, test.variant_a)
+        b_all = _arm(stats, plan, test.arm_b, test.variant_b)
+        done = [k for k, n in enumerate(plan.stages, 1) if _complete(a_all, b_all, n)]
+        stage = done[-1] if done else 0
+        n = plan.stages[stage - 1] if stage else 0
+        a, b = a_all[a_all.index < n], b_all[b_all.index < n]
+        row: dict[str, Any] = {
+            "claim": test.claim, "label": test.label, "kind": test.kind,
+            "primary": test.primary, "stage": stage, "stages": len(plan.stages),
+            "n_a": len(a), "n_b": len(b),
+        }  # fmt: skip
+        if stage == 0:
+            rows.append({**row, "decision": "continue"})
+            continue
+        c = bounds[stage - 1]
+        diff = float(a.mean() - b.mean())
+        p = float(ttest_ind(a, b, equal_var=False).pvalue) if diff != 0 else 1.0
+        z = math.copysign(norm.isf(p / 2), diff) if p < 1 else 0.0
+        row.update(difference=diff, p_value=p, z=z, boundary=c, nominal_p=2 * norm.sf(c))
+        crossed = abs(z) >= c
+        last = stage == len(plan.stages)
+        if test.kind == "difference":
+            expected = np.sign(diff) == (1 if test.direction == "greater" else -1)
+            decision = (
+                ("reproduced" if expected else "contradicted")
+                if crossed
+                else ("inconclusive" if last else "continue")
+            )
+        else:
+            lower = ttest_ind(a + test.margin, b, equal_var=False, alternative="greater").pvalue
+            upper = ttest_ind(a - test.margin, b, equal_var=False, alternative="less").pvalue
+            tost = float(max(lower, upper))
+            row["tost_p"] = tost
+            if crossed:
+                decision = "contradicted"
+            elif tost < norm.sf(c):
+                decision = "equivalent"
+            else:
+                decision = "inconclusive" if last else "continue"
+        rows.append({**row, "decision": decision})
+    return pd.DataFrame(rows)
+
+
+def _complete(a: pd.Series, b: pd.Series, n: int) -> bool:
+    need = set(range(n))
+    return need <= set(a.index) and need <= set(b.index)
