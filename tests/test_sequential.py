@@ -1,0 +1,121 @@
+"""Pre-registered sequential plans: the boundaries against published values and
+a simulation, the decisions on synthetic arms, the plan files and --stage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from surprise_lib.cli import main
+from surprise_lib.sequential import Plan, PlanTest, boundaries, look, stage_seeds
+from surprise_lib.sweeps import load_sweep
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_boundaries_match_published_obrien_fleming_spending_values() -> None:
+    # Lan-DeMets O'Brien-Fleming-type spending, five equal looks, two-sided 5 %
+    # (the values group-sequential tables list).
+    published = [4.877, 3.357, 2.680, 2.290, 2.031]
+    np.testing.assert_allclose(boundaries(np.arange(1, 6) / 5), published, atol=1e-3)
+    # One look is a plain two-sided 5 % test.
+    np.testing.assert_allclose(boundaries([1.0]), [1.959964], atol=1e-5)
+
+
+@pytest.mark.parametrize("fractions", [[0.3, 0.6, 0.9, 1.0], [0.1 * k for k in range(1, 11)]])
+def test_boundaries_keep_the_overall_error_at_alpha(fractions) -> None:
+    """Brownian motion without drift crosses some boundary 5 % of the time."""
+    c = boundaries(fractions)
+    t = np.asarray(fractions)
+    rng = np.random.default_rng(1)
+    steps = rng.standard_normal((200_000, len(t))) * np.sqrt(np.diff(np.r_[0.0, t]))
+    z = np.cumsum(steps, axis=1) / np.sqrt(t)
+    crossed = (np.abs(z) >= c).any(axis=1).mean()
+    assert abs(crossed - 0.05) < 0.0025  # about five standard errors
+    assert np.all(np.diff(c) < 0)  # early looks demand more
+
+
+def test_bad_fractions_are_refused() -> None:
+    with pytest.raises(ValueError, match="increase within"):
+        boundaries([0.5, 0.4])
+    with pytest.raises(ValueError, match="alpha"):
+        boundaries([1.0], alpha=1.5)
+
+
+def _table(a: list[float], b: list[float], column: str = "student_return") -> pd.DataFrame:
+    rows = []
+    for method, values in (("ours", a), ("surprise", b)):
+        for seed, v in enumerate(values):
+            rows.append(dict(experiment="x", method=method, variant="default", seed=seed,
+                             epoch=0, **{column: v}))  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def _plan(kind="difference", **more) -> Plan:
+    test = PlanTest("C2", "t", "student", "student_return", "ours", "surprise", kind=kind,
+                    primary=True, **more)  # fmt: skip
+    return Plan("x", (test,), stage_size=5, max_seeds=10)
+
+
+def test_look_decides_only_on_complete_stages() -> None:
+    plan = _plan(direction="greater")
+    assert plan.stages == (5, 10)
+    rng = np.random.default_rng(0)
+    far = _table(list(100 + rng.standard_normal(10)), list(rng.standard_normal(10)))
+    row = look(plan, far).iloc[0]
+    assert (row.stage, row.n_a, row.decision) == (2, 10, "reproduced")
+    # Nine seeds of one arm: only stage 1 is complete, and only its seeds count.
+    row = look(plan, far[~((far.method == "ours") & (far.seed == 9))]).iloc[0]
+    assert (row.stage, row.n_a, row.n_b) == (1, 5, 5)
+    # The other direction is a contradiction.
+    row = look(_plan(direction="less"), far).iloc[0]
+    assert row.decision == "contradicted"
+    # No difference at the last stage: inconclusive; before it: continue.
+    same = _table(list(rng.standard_normal(10)), list(rng.standard_normal(10)))
+    assert look(plan, same).iloc[0].decision == "inconclusive"
+    assert look(plan, same[same.seed < 5]).iloc[0].decision == "continue"
+
+
+def test_equivalence_needs_both_one_sided_tests() -> None:
+    rng = np.random.default_rng(2)
+    a, b = list(rng.normal(0, 1, 10)), list(rng.normal(0, 1, 10))
+    assert look(_plan("equivalence", margin=5.0), _table(a, b)).iloc[0].decision == "equivalent"
+    # A margin far inside the spread cannot show sameness.
+    row = look(_plan("equivalence", margin=0.01), _table(a, b)).iloc[0]
+    assert row.decision == "inconclusive" and row.tost_p > 0.05
+
+
+def test_plan_checks_its_fields() -> None:
+    with pytest.raises(ValueError, match="direction"):
+        _plan(direction="bigger")
+    with pytest.raises(ValueError, match="margin"):
+        _plan("equivalence")
+    with pytest.raises(ValueError, match="exactly one primary"):
+        Plan("x", (), stage_size=5, max_seeds=10)
+    with pytest.raises(ValueError, match="stage must be"):
+        stage_seeds(_plan(direction="greater"), 3)
+
+
+def test_committed_plans_load_and_stage_their_seeds() -> None:
+    files = sorted((REPO / "plans").glob("*.toml"))
+    assert len(files) >= 4
+    for path in files:
+        sweep = load_sweep(str(path))
+        plan = sweep.plan
+        assert plan is not None and plan.registered
+        assert sweep.seeds == tuple(range(plan.max_seeds))
+        assert stage_seeds(plan, 2) == tuple(range(min(2 * plan.stage_size, plan.max_seeds)))
+        sweep.runs(stage_seeds(plan, 1))  # every configuration is valid
+
+
+def test_sweep_stage_flag(tmp_path: Path, capsys) -> None:
+    plan = REPO / "plans" / "cartpole-polemass.toml"
+    assert main(["sweep", str(plan), "--stage", "2", "--dry-run", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "seed19" in out and "seed20" not in out and "40 runs" in out
+    assert main(["sweep", "smoke", "--stage", "1", "--dry-run"]) == 2
+    assert "needs a sweep with a [plan]" in capsys.readouterr().err
+    assert main(["sweep", str(plan), "--stage", "1", "--seeds", "3", "--dry-run"]) == 2
