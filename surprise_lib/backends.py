@@ -1,9 +1,10 @@
 r"""Where many runs execute: a local process pool or Ray tasks.
 
-Both yield :class:`~surprise_lib.runner.Outcome`\ s as runs finish. Every
-worker gets one torch and one BLAS thread: the thread variables are set in
-the environment the workers start with, before they import numpy or torch,
-so two runs on two cores do not fight over them.
+Both are handed the function that executes one run (the runner's
+``execute``) and yield its results as runs finish; they know nothing else of
+the runner. Every worker gets one torch and one BLAS thread: the thread
+variables are set in the environment the workers start with, before they
+import numpy or torch, so two runs on two cores do not fight over them.
 """
 
 from __future__ import annotations
@@ -35,12 +36,14 @@ def _pinned_threads() -> contextlib.AbstractContextManager:
     return pinned()
 
 
-def process_pool(specs, out, options, workers) -> Iterator:
-    """Run ``specs`` on ``workers`` spawned processes."""
+def process_pool(execute, pending, out, options, workers) -> Iterator:
+    """Run ``execute(spec, out, options, state=state)`` for each ``(spec, state)`` of
+    ``pending`` on ``workers`` spawned processes; yields ``(spec, outcome, error)``
+    as they finish (``error``: why the worker itself died, else None)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    from surprise_lib.runner import Outcome, execute, watch_driver
+    from surprise_lib.lifetime import watch_driver
 
     with _pinned_threads():
         pool = ProcessPoolExecutor(
@@ -50,22 +53,23 @@ def process_pool(specs, out, options, workers) -> Iterator:
             initargs=(os.getpid(),),
         )
     with pool:
-        futures = {pool.submit(execute, spec, out, options): spec for spec in specs}
+        futures = {
+            pool.submit(execute, spec, out, options, state=state): spec for spec, state in pending
+        }
         for future in as_completed(futures):
             try:
-                yield future.result()
+                yield futures[future], future.result(), None
             except Exception as err:  # the worker process itself died
-                yield Outcome(str(futures[future].path), "failed", f"worker died: {err!r}")
+                yield futures[future], None, f"worker died: {err!r}"
 
 
-def ray_tasks(specs, out, options, workers, address) -> Iterator:
-    """Run ``specs`` as Ray tasks of one CPU each, on the cluster at ``address``
+def ray_tasks(execute, pending, out, options, workers, address, sent_files) -> Iterator:
+    """Run ``execute`` as Ray tasks of one CPU each, on the cluster at ``address``
     (at most ``workers`` at a time; None: as many as it has CPUs) or on a
-    local Ray with ``workers`` CPUs (None: this machine's cores). With
-    ``options.gather`` each task gets the driver's copy of its run folder."""
+    local Ray with ``workers`` CPUs (None: this machine's cores); yields
+    ``(spec, outcome, error)``. Each task gets ``sent_files(spec, out, options)``,
+    the driver's copy of its run folder when ``options.gather`` asks for it."""
     import ray
-
-    from surprise_lib.runner import Outcome, execute, sent_files
 
     env = {k: "1" for k in THREAD_VARIABLES}
     if address:
@@ -79,20 +83,21 @@ def ray_tasks(specs, out, options, workers, address) -> Iterator:
         )
     try:
         task = ray.remote(num_cpus=1)(execute)
-        queue = list(specs)
-        pending: dict = {}
+        queue = list(pending)
+        running: dict = {}
         limit = workers if address and workers else len(queue)
-        while queue or pending:
-            while queue and len(pending) < limit:
-                spec = queue.pop(0)
+        while queue or running:
+            while queue and len(running) < limit:
+                spec, state = queue.pop(0)
                 files = sent_files(spec, out, options)
-                pending[task.remote(spec, str(out), options, files)] = spec
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            spec = pending.pop(ready[0])
+                # A node that gets the driver's files decides for itself.
+                shown = None if files else state
+                running[task.remote(spec, str(out), options, files, shown)] = spec
+            ready, _ = ray.wait(list(running), num_returns=1)
+            spec = running.pop(ready[0])
             try:
-                outcome = ray.get(ready[0])
+                yield spec, ray.get(ready[0]), None
             except Exception as err:
-                outcome = Outcome(str(spec.path), "failed", f"Ray task failed: {err!r}")
-            yield outcome
+                yield spec, None, f"Ray task failed: {err!r}"
     finally:
         ray.shutdown()

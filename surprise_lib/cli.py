@@ -25,6 +25,7 @@ from typing import Annotated, Literal
 import tyro
 
 from surprise_lib.config import TeachingConfig
+from surprise_lib.runner import RunOptions
 
 __all__ = ["main"]
 
@@ -47,11 +48,7 @@ class RunCommand:
     """folder name of this variant; default: the changed settings, or 'default'"""
     snapshots: tuple[int, ...] = ()
     """epochs at which to save the Teacher's policy (e.g. 0 100 200)"""
-    checkpoint_every: int = 10
-    """epochs between checkpoints (one is also written on SIGTERM or SIGINT)"""
-    restart: bool = False
-    """discard a checkpoint or folder made by another configuration or code, and start again
-    (a finished run of this configuration is kept: delete its folder to rerun it)"""
+    options: Annotated[RunOptions, tyro.conf.arg(name="")] = RunOptions()
     progress: bool = True
     """show a progress bar over the epochs"""
 
@@ -79,15 +76,9 @@ class SweepCommand:
     """local: a process pool on this machine; ray: Ray tasks"""
     address: str | None = None
     """Ray cluster to join (e.g. auto or ray://host:10001); default: start a local Ray"""
-    gather: bool = False
-    """Ray tasks send their files back to this driver (clusters without a shared filesystem)"""
     dry_run: bool = False
     """list the runs and their estimated core-hours, run nothing"""
-    checkpoint_every: int = 10
-    """epochs between checkpoints"""
-    restart: bool = False
-    """discard checkpoints or folders made by another configuration or code (finished runs
-    of the same configuration are kept)"""
+    options: Annotated[RunOptions, tyro.conf.arg(name="")] = RunOptions()
     progress: bool | None = None
     """show the overall progress bar; default: when the output is a terminal"""
 
@@ -150,7 +141,7 @@ def _diff(a: dict, b: dict, prefix: str = "") -> dict:
 
 
 def _run(cmd: RunCommand) -> int:
-    from surprise_lib.runner import RunOptions, execute
+    from surprise_lib.runner import execute
     from surprise_lib.sweeps import RunSpec
 
     config = cmd.config
@@ -161,8 +152,7 @@ def _run(cmd: RunCommand) -> int:
     )
     changes.pop("seed", None)
     spec = RunSpec(config, label, changes, tuple(sorted(set(cmd.snapshots))))
-    options = RunOptions(cmd.checkpoint_every, cmd.restart, cmd.progress)
-    outcome = execute(spec, cmd.out, options)
+    outcome = execute(spec, cmd.out, cmd.options, progress=cmd.progress)
     print(f"{outcome.status}: {cmd.out / outcome.path}")
     if outcome.message and outcome.status != "skipped":
         print(outcome.message, file=sys.stderr)
@@ -171,7 +161,7 @@ def _run(cmd: RunCommand) -> int:
 
 def _sweep(cmd: SweepCommand) -> int:
     from surprise_lib.results import now
-    from surprise_lib.runner import RunOptions, run_all
+    from surprise_lib.runner import run_all
     from surprise_lib.sequential import stage_seeds
     from surprise_lib.sweeps import load_sweep
 
@@ -211,10 +201,9 @@ def _sweep(cmd: SweepCommand) -> int:
 
         shown = workers or "the cluster's"
         log(f"sweep {sweep.name}: {len(specs)} runs, {shown} workers, {cmd.backend}")
-        options = RunOptions(cmd.checkpoint_every, cmd.restart, False, cmd.gather)
         outcomes = run_all(
             specs, cmd.out, workers=workers, backend=cmd.backend, address=cmd.address,
-            options=options, log=log, progress=progress,
+            options=cmd.options, log=log, progress=progress,
         )  # fmt: skip
         bad = [o for o in outcomes if o.status not in ("done", "skipped")]
         log(f"sweep {sweep.name}: {len(outcomes) - len(bad)} finished, {len(bad)} not")

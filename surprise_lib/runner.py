@@ -25,32 +25,23 @@ leaves no run going on behind it.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import os
-import signal
-import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-from surprise_lib import backends, results
+from surprise_lib import backends, lifetime, results
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.sweeps import RunSpec, estimate_seconds
 
-__all__ = ["Outcome", "RunOptions", "execute", "finished", "run_all"]
+__all__ = ["Outcome", "RunOptions", "State", "execute", "finished", "inspect", "run_all"]
 
 CHECKPOINT = "checkpoint.pt"
-LOCK = "run.lock"
-# Process-wide: set once SIGTERM or SIGINT arrived, after which no run starts here.
-_SIGNALLED = [False]
-# In a pool worker, the driver's pid (see :func:`watch_driver`); None elsewhere.
-_DRIVER_PID: int | None = None
-# Held by a pool worker while it executes a run, so that it exits between runs.
-_IN_RUN = threading.Lock()
+LOCK = lifetime.LOCK
 
 
 @dataclass(frozen=True)
@@ -58,9 +49,13 @@ class RunOptions:
     """How runs are executed (not part of any run's configuration)."""
 
     checkpoint_every: int = 10
+    """epochs between checkpoints (one is also written on SIGTERM or SIGINT)"""
     restart: bool = False
-    progress: bool = False
-    gather: bool = False  # return the files to the caller instead of only writing them
+    """discard checkpoints or folders made by another configuration or code, and start again
+    (a finished run of the same configuration is kept: delete its folder to rerun it)"""
+    gather: bool = False
+    """sweeps on Ray: tasks get the driver's copy of their folder and send their files back
+    (clusters without a shared filesystem)"""
 
 
 @dataclass
@@ -74,84 +69,55 @@ class Outcome:
     files: dict[str, bytes] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class State:
+    """What a run folder holds, decided once (:func:`inspect`)."""
+
+    kind: Literal["done", "resume", "start", "refused"]
+    reason: str = ""
+    manifest: dict[str, Any] | None = None
+    stamp: int | None = None  # the manifest's mtime when decided (None: no manifest)
+
+
 class _Stop(Exception):
-    """Raised between epochs once SIGTERM or SIGINT arrived."""
+    """Raised between epochs once the process must stop."""
 
 
-@contextlib.contextmanager
-def _stop_on_signals(flag: list[bool]) -> Iterator[None]:
-    """Turn SIGTERM/SIGINT into a flag checked between epochs (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        flag[0] = _SIGNALLED[0] = True
-
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+def _stamp(run_dir: Path) -> int | None:
     try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        return (run_dir / "manifest.json").stat().st_mtime_ns
+    except FileNotFoundError:
+        return None
 
 
-def watch_driver(pid: int) -> None:
-    """Pool-worker initializer: once ``pid`` (the driver that started this
-    process) is gone, the run in progress stops at its next epoch with a
-    checkpoint, and the process exits instead of waiting on as an orphan."""
-    global _DRIVER_PID
-    _DRIVER_PID = pid
-    threading.Thread(target=_exit_when_driver_gone, name="watch-driver", daemon=True).start()
-
-
-def _driver_gone() -> bool:
-    return _DRIVER_PID is not None and os.getppid() != _DRIVER_PID
-
-
-def _exit_when_driver_gone() -> None:
-    while not _driver_gone():
-        time.sleep(1.0)
-    with _IN_RUN:  # wait for the run in progress to checkpoint and return
-        os._exit(0)
-
-
-@contextlib.contextmanager
-def _claim(run_dir: Path) -> Iterator[Callable[[], None]]:
-    """Hold ``run_dir`` for this process: an exclusive lock on its ``run.lock``.
-
-    Raises :class:`ResultsError` naming the holder's pid when another process
-    holds it. Yields a function that removes the lock file (for a finished
-    run; an unfinished one keeps it, so a later holder locks the same file).
-    """
-    import fcntl
-
-    run_dir.mkdir(parents=True, exist_ok=True)
-    path = run_dir / LOCK
-    while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
-            os.close(fd)
-            raise ResultsError(
-                f"{run_dir}: in use by another process (pid {holder}); "
-                "wait for it to stop, or stop it and run again to resume"
-            ) from None
-        try:  # the file may have been removed between open and lock: lock it anew
-            same = os.stat(path).st_ino == os.fstat(fd).st_ino
-        except FileNotFoundError:
-            same = False
-        if same:
-            break
-        os.close(fd)
-    os.ftruncate(fd, 0)
-    os.write(fd, f"{os.getpid()}\n".encode())
+def inspect(spec: RunSpec, run_dir: Path, restart: bool = False) -> State:
+    """Whether ``run_dir`` holds this very run finished (done), a part of it
+    (resume), nothing of it (start, also for a foreign folder with ``restart``)
+    or another configuration's run or an unreadable one (refused)."""
+    stamp = _stamp(run_dir)
+    if stamp is None:
+        return State("start")
     try:
-        yield lambda: path.unlink(missing_ok=True)
-    finally:
-        os.close(fd)
+        manifest = results.read_manifest(run_dir)
+        stored = results.read_config(run_dir)
+    except ResultsError as err:
+        if restart:
+            return State("start", stamp=stamp)
+        return State("refused", f"{err}; pass restart to start this run afresh", stamp=stamp)
+    if stored != spec.config:
+        if restart:
+            return State("start", stamp=stamp)
+        reason = f"{run_dir}: holds a run of another configuration; pass restart to replace it"
+        return State("refused", reason, stamp=stamp)
+    complete = manifest["status"] == "done" and set(spec.snapshots) <= set(
+        manifest.get("snapshot_epochs", [])
+    )
+    return State("done" if complete else "resume", manifest=manifest, stamp=stamp)
+
+
+def finished(spec: RunSpec, run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds this very run, finished, with all its snapshots."""
+    return inspect(spec, run_dir).kind == "done"
 
 
 def _manifest(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
@@ -178,27 +144,6 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     import json
 
     write_atomic(path, json.dumps(data, indent=1, default=str))
-
-
-def _check_folder(spec: RunSpec, run_dir: Path, restart: bool) -> dict[str, Any] | None:
-    """The existing manifest if the folder holds this very run, None if it is new.
-    A folder of another configuration is refused unless ``restart``."""
-    if not (run_dir / "manifest.json").exists():
-        return None
-    try:
-        manifest = results.read_manifest(run_dir)
-        stored = results.read_config(run_dir)
-    except ResultsError as err:
-        if restart:
-            return None
-        raise ResultsError(f"{err}; pass restart to start this run afresh") from None
-    if stored != spec.config:
-        if restart:
-            return None
-        raise ResultsError(
-            f"{run_dir}: holds a run of another configuration; pass restart to replace it"
-        )
-    return manifest
 
 
 def _load_checkpoint(run_dir: Path, spec: RunSpec, restart: bool) -> dict[str, Any] | None:
@@ -299,7 +244,11 @@ def _epoch_bar(spec: RunSpec, done: int, progress: bool):
     return tqdm(total=c.epochs, initial=done, desc=desc, disable=not progress, leave=False)
 
 
-def _train(spec: RunSpec, run_dir: Path, options: RunOptions, stop: list[bool]) -> None:
+def _train(
+    spec: RunSpec, run_dir: Path, options: RunOptions, state: State, progress: bool
+) -> str:
+    """Train the run to its end (or until the process must stop: raises
+    :class:`_Stop`); returns how it began ("" or "resumed from ...")."""
     import torch
 
     from surprise_lib.teaching import TeachingLoop
@@ -307,17 +256,19 @@ def _train(spec: RunSpec, run_dir: Path, options: RunOptions, stop: list[bool]) 
     torch.set_num_threads(1)
     cfg = spec.config
     loop = TeachingLoop(cfg)
-    state = _load_checkpoint(run_dir, spec, options.restart)
+    checkpoint = _load_checkpoint(run_dir, spec, options.restart)
     started = results.now()
-    if state is not None:
-        loop.load_state_dict(state["loop"])
-        previous = results.read_manifest(run_dir) if (run_dir / "manifest.json").exists() else {}
-        started = previous.get("started", started)
+    began = ""
+    if checkpoint is not None:
+        loop.load_state_dict(checkpoint["loop"])
+        started = (state.manifest or {}).get("started", started)
+        began = f"resumed from its epoch-{len(loop.rows)} checkpoint"
+        _say(f"resuming {spec.path} from its epoch-{len(loop.rows)} checkpoint")
     else:
         _write_progress(run_dir, spec, loop, "running", started)
     snapshots = set(spec.snapshots)
     last_saved = len(loop.rows)
-    bar = _epoch_bar(spec, len(loop.rows), options.progress)
+    bar = _epoch_bar(spec, len(loop.rows), progress)
     while len(loop.rows) < cfg.epochs:
         if len(loop.rows) in snapshots:
             _save_snapshot(run_dir, loop, len(loop.rows))
@@ -326,24 +277,27 @@ def _train(spec: RunSpec, run_dir: Path, options: RunOptions, stop: list[bool]) 
         bar.set_postfix(
             T=f"{row['teacher_return']:.1f}", S=f"{row.get('student_return', float('nan')):.1f}"
         )
-        done = len(loop.rows)
-        if _driver_gone():
-            stop[0] = True
-        if stop[0] or done - last_saved >= options.checkpoint_every:
+        stopping = lifetime.stop_reason() is not None
+        if stopping or len(loop.rows) - last_saved >= options.checkpoint_every:
             _checkpoint(run_dir, spec, loop)
-            last_saved = done
-            if stop[0]:
-                break
+            last_saved = len(loop.rows)
+            if stopping and len(loop.rows) < cfg.epochs:
+                _write_progress(run_dir, spec, loop, "interrupted", started)
+                raise _Stop
             _write_progress(run_dir, spec, loop, "running", started)
-    if stop[0] and len(loop.rows) < cfg.epochs:
-        _write_progress(run_dir, spec, loop, "interrupted", started)
-        raise _Stop
     if cfg.epochs in snapshots:
         _save_snapshot(run_dir, loop, cfg.epochs)
     final_policies = _save_final_policies(run_dir, loop)
     bar.close()
     _write_progress(run_dir, spec, loop, "done", started, final_policies=final_policies)
     (run_dir / CHECKPOINT).unlink(missing_ok=True)
+    return began
+
+
+def _say(line: str) -> None:
+    import sys
+
+    print(line, file=sys.stderr, flush=True)
 
 
 def _gathered(run_dir: Path) -> dict[str, bytes]:
@@ -371,35 +325,46 @@ def execute(
     out: str | os.PathLike,
     options: RunOptions | None = None,
     files: dict[str, bytes] | None = None,
+    state: State | None = None,
+    progress: bool = False,
 ) -> Outcome:
     """Run (or skip, or resume) one run into ``out / spec.path``; never raises for a
     failure of the run itself (the outcome and the manifest record it).
+    ``progress`` shows a bar over the run's epochs.
 
-    ``files`` is the driver's copy of the run's folder, sent along with
-    ``options.gather`` to a machine that does not share the driver's disk: it
-    is written first into a folder that holds no run yet, so an interrupted
-    run resumes from its checkpoint wherever it lands.
+    ``state`` is what the caller decided the folder holds (:func:`inspect`;
+    None: decide here). ``files`` is the driver's copy of the run's folder,
+    sent along with ``options.gather`` to a machine that does not share the
+    driver's disk: it is written first into a folder that holds no run yet, so
+    an interrupted run resumes from its checkpoint wherever it lands.
     """
     options = options or RunOptions()
     run_dir = Path(out) / spec.path
     start = time.perf_counter()
-    if _SIGNALLED[0] or _driver_gone():
-        why = "a stop signal arrived" if _SIGNALLED[0] else "its driver is gone"
+    why = lifetime.stop_reason()
+    if why is not None:
         return Outcome(str(spec.path), "interrupted", f"not started: {why}")
-    if finished(spec, run_dir):  # nothing to write, so no lock (the folder may be read-only)
-        files = _gathered(run_dir) if options.gather else {}
-        return Outcome(str(spec.path), "skipped", "already done", 0.0, files)
+    if files and not (run_dir / "manifest.json").exists():
+        state = None  # the folder is about to be filled from the driver's copy
+    elif state is None:
+        state = inspect(spec, run_dir, options.restart)
+    if state is not None and state.kind == "done":  # no lock: the folder may be read-only
+        return _finished_outcome(spec, run_dir, options)
+    if state is not None and state.kind == "refused":
+        return Outcome(str(spec.path), "failed", state.reason)
     try:
-        with (
-            _IN_RUN if _DRIVER_PID is not None else contextlib.nullcontext(),
-            _claim(run_dir) as release,
-        ):
-            outcome = _execute_claimed(spec, run_dir, options, files, start)
+        with lifetime.in_run(), lifetime.claim(run_dir) as release:
+            outcome = _execute_claimed(spec, run_dir, options, files, state, start, progress)
             if outcome.status in ("done", "skipped"):
                 release()
-    except ResultsError as err:
+    except lifetime.LockedError as err:
         return Outcome(str(spec.path), "failed", str(err))
     return outcome
+
+
+def _finished_outcome(spec: RunSpec, run_dir: Path, options: RunOptions) -> Outcome:
+    files = _gathered(run_dir) if options.gather else {}
+    return Outcome(str(spec.path), "skipped", "already done", 0.0, files)
 
 
 def _execute_claimed(
@@ -407,32 +372,29 @@ def _execute_claimed(
     run_dir: Path,
     options: RunOptions,
     files: dict[str, bytes] | None,
+    state: State | None,
     start: float,
+    progress: bool,
 ) -> Outcome:
-    if files and not (run_dir / "manifest.json").exists():
-        for name, data in files.items():
+    """:func:`execute` once the folder is held: the decision is taken again only
+    if the folder changed since it was made (or was just filled from ``files``)."""
+    if state is None:
+        for name, data in (files or {}).items():
             write_atomic(run_dir / name, data)
+    if state is None or _stamp(run_dir) != state.stamp:
+        state = inspect(spec, run_dir, options.restart)
+    if state.kind == "refused":
+        return Outcome(str(spec.path), "failed", state.reason)
+    if state.kind == "done":
+        return _finished_outcome(spec, run_dir, options)
+    if state.kind == "start" or not (run_dir / "config.json").exists():
+        write_atomic(run_dir / "config.json", spec.config.to_json(indent=1))
     try:
-        manifest = _check_folder(spec, run_dir, options.restart)
-    except ResultsError as err:
-        return Outcome(str(spec.path), "failed", str(err))
-    # A finished run of this very configuration is kept, even with ``restart``
-    # (which only discards what another configuration or code left behind).
-    if manifest is not None and finished(spec, run_dir):
-        files = _gathered(run_dir) if options.gather else {}
-        return Outcome(str(spec.path), "skipped", "already done", 0.0, files)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    config_text = spec.config.to_json(indent=1)
-    if not (run_dir / "config.json").exists() or options.restart:
-        write_atomic(run_dir / "config.json", config_text)
-    stop = [False]
-    try:
-        with _stop_on_signals(stop):
-            _train(spec, run_dir, options, stop)
-        status, message = "done", ""
+        with lifetime.catch_signals():
+            message = _train(spec, run_dir, options, state, progress)
+        status = "done"
     except _Stop:
-        why = "its driver is gone" if _driver_gone() else "stopped by a signal"
-        status, message = "interrupted", f"{why}; resumes from its checkpoint"
+        status, message = "interrupted", f"{lifetime.stop_reason()}; resumes from its checkpoint"
     except Exception:
         status, message = "failed", traceback.format_exc()
         _write_json(
@@ -461,13 +423,14 @@ def run_all(
     ``workers`` at a time (None: as many as the cluster has CPUs), or on a
     local Ray with ``workers`` CPUs (None: this machine's cores).
 
-    Runs this driver's ``out`` already holds finished are skipped without
-    being sent out, and a folder of another configuration is refused (unless
-    ``options.restart``). With ``options.gather`` (clusters without a shared
-    filesystem) each Ray task gets the driver's copy of its folder, so an
-    interrupted run resumes from its checkpoint, and sends its files back; the
-    driver writes them unless its folder came to hold another configuration
-    meanwhile.
+    Each run's folder in this driver's ``out`` is inspected once: finished
+    runs are skipped without being sent out, a folder of another
+    configuration is refused (unless ``options.restart``), and the others go
+    out with that decision. With ``options.gather`` (clusters without a
+    shared filesystem) each Ray task gets the driver's copy of its folder, so
+    an interrupted run resumes from its checkpoint, and sends its files back;
+    the driver writes them unless its folder came to hold another
+    configuration meanwhile.
     """
     from tqdm.auto import tqdm
 
@@ -475,69 +438,67 @@ def run_all(
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     specs = sorted(_unique(specs), key=lambda s: -estimate_seconds(s.config))
-    # The driver's own folder decides first: runs it holds finished are not
-    # sent anywhere, and a folder of another configuration is refused here
-    # rather than overwritten later by files a task sends back.
-    settled = [_settled(spec, Path(out) / spec.path, options.restart) for spec in specs]
-    pending = [spec for spec, outcome in zip(specs, settled, strict=True) if outcome is None]
-    if not pending:
-        outcomes: Iterator[Outcome] = iter(())
-    elif backend == "ray":
-        outcomes = backends.ray_tasks(pending, out, options, workers, address)
-    elif workers is not None and workers > 1:
-        outcomes = backends.process_pool(pending, out, options, workers)
-    else:
-        outcomes = (execute(spec, out, options) for spec in pending)
-    by_path = {str(spec.path): spec for spec in pending}
+    states = [inspect(spec, Path(out) / spec.path, options.restart) for spec in specs]
+    settled = [
+        Outcome(str(spec.path), "skipped", "already done")
+        if state.kind == "done"
+        else Outcome(str(spec.path), "failed", state.reason)
+        for spec, state in zip(specs, states, strict=True)
+        if state.kind in ("done", "refused")
+    ]
+    pending = [
+        (spec, state)
+        for spec, state in zip(specs, states, strict=True)
+        if state.kind in ("start", "resume")
+    ]
+    outcomes = _dispatch(pending, out, options, workers, backend, address)
+    by_path = {str(spec.path): spec for spec, _ in pending}
     done: list[Outcome] = []
     with tqdm(total=len(specs), disable=not progress, desc="runs", unit="run") as bar:
-        for outcome in itertools.chain((o for o in settled if o is not None), outcomes):
+        for outcome in itertools.chain(settled, outcomes):
             if outcome.files:
                 outcome = _receive(outcome, by_path[outcome.path], Path(out), options)
             done.append(outcome)
-            failed = sum(o.status in ("failed", "interrupted") for o in done)
-            bar.set_postfix(failed=failed)
+            bar.set_postfix(failed=sum(o.status in ("failed", "interrupted") for o in done))
             bar.update()
-            line = f"{outcome.status:11s} {outcome.path} ({outcome.wall_time_s:.0f} s)"
-            if outcome.status == "failed":
-                line += "\n" + outcome.message.rstrip()
             if log is not None:
-                log(line)
+                log(_log_line(outcome))
     return done
 
 
-def finished(spec: RunSpec, run_dir: Path) -> bool:
-    """Whether ``run_dir`` holds this very run, finished, with all its snapshots."""
-    try:
-        manifest = _check_folder(spec, run_dir, restart=False)
-    except ResultsError:
-        return False
+def _dispatch(pending, out, options, workers, backend, address) -> Iterator[Outcome]:
+    """The outcomes of the ``(spec, state)`` pairs, from wherever they run."""
+    if not pending:
+        return iter(())
+    if backend == "ray":
+        finishing = backends.ray_tasks(execute, pending, out, options, workers, address, sent_files)
+    elif workers is not None and workers > 1:
+        finishing = backends.process_pool(execute, pending, out, options, workers)
+    else:
+        return (execute(spec, out, options, state=state) for spec, state in pending)
     return (
-        manifest is not None
-        and manifest["status"] == "done"
-        and set(spec.snapshots) <= set(manifest.get("snapshot_epochs", []))
+        outcome if error is None else Outcome(str(spec.path), "failed", error)
+        for spec, outcome, error in finishing
     )
 
 
-def _settled(spec: RunSpec, run_dir: Path, restart: bool) -> Outcome | None:
-    """The outcome of a run the driver need not send out, else None."""
-    if finished(spec, run_dir):
-        return Outcome(str(spec.path), "skipped", "already done")
-    try:
-        _check_folder(spec, run_dir, restart)
-    except ResultsError as err:
-        return Outcome(str(spec.path), "failed", str(err))
-    return None
+def _log_line(outcome: Outcome) -> str:
+    line = f"{outcome.status:11s} {outcome.path} ({outcome.wall_time_s:.0f} s)"
+    if outcome.status == "failed":
+        line += "\n" + outcome.message.rstrip()
+    elif outcome.status == "done" and outcome.message:
+        line += f", {outcome.message}"
+    return line
 
 
 def _receive(outcome: Outcome, spec: RunSpec, out: Path, options: RunOptions) -> Outcome:
     """Write the files a task sent back into the driver's folder, unless that
     folder came to hold another configuration's run meanwhile."""
     run_dir = out / spec.path
-    try:
-        _check_folder(spec, run_dir, options.restart)
-    except ResultsError as err:
-        return replace(outcome, status="failed", message=f"files not written: {err}", files={})
+    state = inspect(spec, run_dir, options.restart)
+    if state.kind == "refused":
+        reason = f"files not written: {state.reason}"
+        return replace(outcome, status="failed", message=reason, files={})
     for name, data in outcome.files.items():
         write_atomic(run_dir / name, data)
     if outcome.status == "done":  # the driver's old checkpoint is stale

@@ -20,7 +20,7 @@ import pandas as pd
 import pytest
 import torch
 
-from surprise_lib import results, runner
+from surprise_lib import lifetime, results, runner
 from surprise_lib.cli import ShownStatus, main
 from surprise_lib.config import METHODS, PAPER_SETTINGS
 from surprise_lib.envs import EXPERIMENTS
@@ -145,7 +145,7 @@ def test_finished_runs_are_skipped_and_snapshots_saved(tmp_path: Path) -> None:
     assert (tmp_path / s.path / "history.csv").stat().st_mtime_ns == stamp
     # Skipping writes nothing, not even a lock (the folder may be read-only).
     with pytest.MonkeyPatch.context() as m:
-        m.setattr(runner, "_claim", lambda run_dir: pytest.fail("a finished run was locked"))
+        m.setattr(lifetime, "claim", lambda run_dir: pytest.fail("a finished run was locked"))
         assert execute(s, tmp_path).status == "skipped"
 
 
@@ -173,7 +173,7 @@ def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> Non
     holder's pid and writes nothing; the lock goes with the finished run."""
     s = spec()
     run_dir = tmp_path / s.path
-    with runner._claim(run_dir):
+    with lifetime.claim(run_dir):
         holder = subprocess.run(
             [sys.executable, "-c", CLAIM_FROM_ANOTHER_PROCESS, str(tmp_path)],
             capture_output=True, text=True, timeout=120,
@@ -184,16 +184,17 @@ def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> Non
     assert execute(s, tmp_path).status == "done"
     assert not (run_dir / runner.LOCK).exists()
     # An interrupted run keeps its lock file, which the next holder locks again.
-    monkeypatch.setattr(runner, "_DRIVER_PID", -1)  # as if the driver had died
+    monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
+    monkeypatch.setattr(lifetime._PROCESS, "driver_pid", -1)  # as if the driver had died
     other = spec(seed=1)
     assert execute(other, tmp_path).message == "not started: its driver is gone"
     assert not (tmp_path / other.path).exists()
     epoch = TeachingLoop.epoch
-    monkeypatch.setattr(runner, "_DRIVER_PID", None)
+    monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
 
     def driver_dies_after_one_epoch(loop):
         row = epoch(loop)
-        monkeypatch.setattr(runner, "_DRIVER_PID", -1)
+        monkeypatch.setattr(lifetime._PROCESS, "driver_pid", -1)
         return row
 
     monkeypatch.setattr(TeachingLoop, "epoch", driver_dies_after_one_epoch)
@@ -204,7 +205,7 @@ def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> Non
     assert results.read_manifest(tmp_path / other.path)["epochs_done"] == 1
     assert (tmp_path / other.path / runner.LOCK).exists()
     monkeypatch.setattr(TeachingLoop, "epoch", epoch)
-    monkeypatch.setattr(runner, "_DRIVER_PID", None)
+    monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
     assert execute(other, tmp_path).status == "done"
     pd.testing.assert_frame_equal(history(tmp_path / other.path), reference(other.config))
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from surprise_lib import backends, results, runner
+from surprise_lib import backends, lifetime, results, runner
 from surprise_lib.runner import RunOptions, run_all
 from surprise_lib.sweeps import Sweep, Variant
 from surprise_lib.teaching import TeachingLoop
@@ -64,23 +64,25 @@ class RemoteNodes:
     def __init__(self, root: Path, during=None) -> None:
         self.root, self.during, self.sent = root, during, []
 
-    def __call__(self, specs, out, options, workers, address):
-        for spec in specs:
+    def __call__(self, execute, pending, out, options, workers, address, sent_files):
+        for spec, _ in pending:
             self.sent.append(str(spec.path))
             node = self.root / f"node{len(self.sent)}"
-            files = runner.sent_files(spec, out, options)
+            files = sent_files(spec, out, options)
             if self.during is not None:
                 self.during(spec)
-            yield runner.execute(spec, node, options, files)
+            yield spec, execute(spec, node, options, files), None
 
 
 def _interrupt_after_one_epoch(monkeypatch) -> None:
+    monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
+
     @contextlib.contextmanager
-    def stop_at_once(flag):
-        flag[0] = True  # as if SIGTERM arrived during the first epoch
+    def stop_at_once():
+        lifetime._PROCESS.stop.set()  # as if SIGTERM arrived during the first epoch
         yield
 
-    monkeypatch.setattr(runner, "_stop_on_signals", stop_at_once)
+    monkeypatch.setattr(lifetime, "catch_signals", stop_at_once)
 
 
 def test_gather_resumes_on_another_node_and_skips_what_the_driver_has(
