@@ -30,7 +30,9 @@ import torch
 from torch.distributions import kl_divergence
 
 from surprise_lib import bc, fastmlp, learning, ppo, trpo
+from surprise_lib.agent import LearnerSettings
 from surprise_lib.dynamics import AUTHORS_MODEL, GaussianDynamics
+from surprise_lib.learning import ValueSettings
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
 
 # name, rows, obs_dim, act_dim, discrete
@@ -55,7 +57,11 @@ def side_by_side(old: Callable[[], object], new: Callable[[], object], repeats: 
 
 def batch(rows: int, obs_dim: int, act_dim: int, discrete: bool, seed: int = 0):
     torch.manual_seed(seed)
-    policy = CategoricalPolicy(obs_dim, act_dim) if discrete else GaussianPolicy(obs_dim, act_dim)
+    hidden = LearnerSettings().policy_hidden
+    if discrete:
+        policy = CategoricalPolicy(obs_dim, act_dim, hidden)
+    else:
+        policy = GaussianPolicy(obs_dim, act_dim, hidden)
     obs = torch.randn(rows, obs_dim)
     with torch.no_grad():
         act = policy(obs).sample()
@@ -74,7 +80,7 @@ def twins(module: torch.nn.Module, lr: float):
 def value_fit(rows: int, obs_dim: int, repeats: int):
     torch.manual_seed(0)
     obs, returns = torch.randn(rows, obs_dim), 10 * torch.randn(rows)
-    (a, oa, ga), (b, ob, gb) = twins(ValueFunction(obs_dim), 2.5e-4)
+    (a, oa, ga), (b, ob, gb) = twins(ValueFunction(obs_dim, ValueSettings().hidden_sizes), 2.5e-4)
     s = learning.ValueSettings(fast=True)
     assert fastmlp.network(b, 64, ob, (obs, returns)) is not None, "fast path not taken"
     return side_by_side(
@@ -146,7 +152,9 @@ def fisher_product(rows: int, obs_dim: int, act_dim: int, discrete: bool, repeat
         net.backward(head.metric(net.jvp(v), v) / rows)
         return torch.from_numpy(net.grad.copy()) + 1e-5 * v
 
-    return side_by_side(lambda: trpo.fisher_vector_product(grad_kl, params, v, 1e-5), fast, repeats)
+    return side_by_side(
+        lambda: trpo.fisher_vector_product(grad_kl, params, v, cg_damping=1e-5), fast, repeats
+    )
 
 
 def trpo_update(rows: int, obs_dim: int, act_dim: int, discrete: bool, repeats: int):

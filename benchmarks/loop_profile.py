@@ -36,7 +36,7 @@ import torch
 
 import surprise_lib  # noqa: F401
 from surprise_lib import agent as agent_module
-from surprise_lib import results, sweeps
+from surprise_lib import costs, results, sweeps
 from surprise_lib import teaching as teaching_module
 from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
 from surprise_lib.settings import nest
@@ -180,7 +180,7 @@ def cost(root: Path, speedups: dict[tuple[str, str], float]) -> None:
         task = TASK_OF_ENV[spec.config.env_id]
         kind = spec.config.method if spec.config.method in ("trpo", "ppo") else "ours"
         measured = finished_seconds(root, spec)
-        seconds = measured if measured is not None else sweeps.estimate_seconds(spec.config)
+        seconds = measured if measured is not None else costs.estimate_seconds(spec.config)
         row = rows[task]
         row[0] += 1
         row[1] += measured is not None

@@ -95,7 +95,13 @@ class PolicyLearner:
             next_values = self.value_fn(batch.flat("next_obs")).reshape(t, n)
         s = self.settings
         return gae(
-            rewards, values, next_values, batch.terminated, batch.done, s.gamma, s.gae_lambda
+            rewards,
+            values,
+            next_values,
+            batch.terminated,
+            batch.done,
+            gamma=s.gamma,
+            gae_lambda=s.gae_lambda,
         )
 
     def update(self, batch: Batch, rewards: torch.Tensor | None = None) -> dict[str, float]:

@@ -30,7 +30,7 @@ class CloneSettings(Settings):
     """Adam learning rate of behaviour cloning; 1e-3 (typical 1e-4 to 1e-2)"""
     minibatches_per_epoch: int = setting(16, checks.integer)
     """minibatches per pass over the demonstrations (a count, not a size); 16"""
-    epochs: int = setting(1, checks.integer)
+    passes: int = setting(1, checks.integer)
     """passes over each Teacher batch; 1 (typical 1-10)"""
     fast: bool = False
     """explicit-gradient steps of surprise_lib.fastmlp: same mathematics, other float rounding"""
@@ -51,7 +51,7 @@ def behaviour_clone(
 ) -> list[float]:
     """Fit ``policy`` to demonstrations (obs (N, obs_dim), act (N, ...)) in place.
 
-    Each of ``settings.epochs`` passes is split into
+    Each of ``settings.passes`` passes is split into
     ``settings.minibatches_per_epoch`` shuffled minibatches, one Adam step
     each (the learning rate is the optimiser's). Returns the loss of every step.
 
@@ -72,7 +72,7 @@ def behaviour_clone(
         return _behaviour_clone_autograd(policy, optimizer, obs, act, s, size, generator)
     losses = []
     with net:
-        for _ in range(s.epochs):
+        for _ in range(s.passes):
             for o, a in minibatches(obs, act, size=size, generator=generator):
                 log_p = head.log_prob(net.forward(o), a.numpy())
                 losses.append(-float(log_p.mean()))
@@ -92,7 +92,7 @@ def _behaviour_clone_autograd(
 ) -> list[float]:
     """:func:`behaviour_clone` through autograd and ``optimizer.step()``."""
     losses = []
-    for _ in range(s.epochs):
+    for _ in range(s.passes):
         for o, a in minibatches(obs, act, size=size, generator=generator):
             loss = imitation_loss(policy, o, a)
             optimizer.zero_grad(set_to_none=True)

@@ -24,16 +24,15 @@ from typing import Annotated, Literal
 
 import tyro
 
+from surprise_lib import settings
 from surprise_lib.config import TeachingConfig
 from surprise_lib.runner import RunOptions
+from surprise_lib.status import SHOWN_STATUSES
 
 __all__ = ["main"]
 
-# The statuses ``status --only`` accepts; a test keeps them equal to status.SHOWN_STATUSES
-# (spelled out here so that tyro offers them as choices without importing pandas).
-ShownStatus = Literal[
-    "pending", "running", "done", "failed", "interrupted", "stopped", "unreadable"
-]
+# The statuses ``status --only`` accepts, as tyro choices.
+ShownStatus = Literal[SHOWN_STATUSES]
 
 
 @dataclass
@@ -111,7 +110,7 @@ def _variant_label(config: TeachingConfig) -> str:
     import hashlib
 
     base = TeachingConfig(experiment=config.experiment, method=config.method, seed=config.seed)
-    changed = _diff(base.to_dict(), config.to_dict())
+    changed = settings.changed(base, config)
     if not changed:
         return "default"
     label = ",".join(f"{k}={_short(v)}" for k, v in sorted(changed.items()))
@@ -129,28 +128,14 @@ def _short(value) -> str:
     return str(value)
 
 
-def _diff(a: dict, b: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in b.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and isinstance(a.get(key), dict) and not key.endswith("kwargs"):
-            out.update(_diff(a[key], value, f"{name}."))
-        elif a.get(key) != value:
-            out[name] = value
-    return out
-
-
 def _run(cmd: RunCommand) -> int:
     from surprise_lib.runner import execute
     from surprise_lib.sweeps import RunSpec
 
     config = cmd.config
     label = cmd.variant or _variant_label(config)
-    changes = _diff(
-        TeachingConfig(experiment=config.experiment, method=config.method).to_dict(),
-        config.to_dict(),
-    )
-    changes.pop("seed", None)
+    base = TeachingConfig(experiment=config.experiment, method=config.method, seed=config.seed)
+    changes = settings.changed(base, config)
     spec = RunSpec(config, label, changes, tuple(sorted(set(cmd.snapshots))))
     outcome = execute(spec, cmd.out, cmd.options, progress=cmd.progress)
     print(f"{outcome.status}: {cmd.out / outcome.path}")
@@ -219,9 +204,9 @@ def _dry_run(specs, out: Path, workers: int | None) -> None:
     method, loops) under ``out`` on this machine's CPU model, marked ``*``, or
     else the library's table, measured on another machine.
     """
+    from surprise_lib.costs import estimate_seconds, measured_speeds, speed_key
     from surprise_lib.results import environment_info
     from surprise_lib.runner import finished
-    from surprise_lib.sweeps import estimate_seconds, measured_speeds, speed_key
 
     cpu = environment_info()["cpu"]
     speeds = measured_speeds(out, cpu=cpu)

@@ -38,11 +38,11 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 from torch.distributions import Independent, Normal
 
-from surprise_lib import checks, fastmlp, transitions
+from surprise_lib import checks, fastmlp, seeding, transitions
+from surprise_lib.gaussian import gaussian_nll, mean_std, soft_clamp
 from surprise_lib.replay import Replay
 from surprise_lib.settings import Settings, setting
 
@@ -55,10 +55,6 @@ __all__ = [
     "gaussian_nll",
     "soft_clamp",
 ]
-
-# A standard deviation below this is treated as "this column never varied":
-# it is left unscaled rather than divided by almost zero.
-_MIN_STD = 1e-6
 
 
 @contextmanager
@@ -77,35 +73,6 @@ def _flush_denormals() -> Iterator[None]:
     finally:
         if not was_on:
             torch.set_flush_denormal(False)
-
-
-def soft_clamp(
-    x: torch.Tensor, low: torch.Tensor | float, high: torch.Tensor | float
-) -> torch.Tensor:
-    """Bend ``x`` smoothly into ``(low, high)``.
-
-    Two softplus hinges (Chua et al. 2018): near the middle of the interval the
-    map is close to the identity, near an edge it flattens, so the gradient
-    never vanishes abruptly as it would with ``torch.clamp``.
-    """
-    x = high - F.softplus(high - x)
-    return low + F.softplus(x - low)
-
-
-def gaussian_nll(mean: torch.Tensor, log_var: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Negative log-likelihood of ``target`` under a diagonal Gaussian.
-
-    Args:
-        mean, log_var, target: (N, D) tensors (any leading batch shape works).
-
-    Returns:
-        (N,) tensor, ``-log N(target; mean, diag(exp(log_var)))`` in nats,
-        i.e. ``0.5 * sum_j [(target_j - mean_j)^2 / var_j + log var_j + log 2 pi]``.
-        This is half the paper's loss (its Mahalanobis term plus log-determinant)
-        plus a constant, so both have the same minimiser.
-    """
-    normal = Normal(mean, torch.exp(0.5 * log_var), validate_args=False)
-    return -Independent(normal, 1, validate_args=False).log_prob(target)
 
 
 @dataclass(frozen=True)
@@ -128,7 +95,7 @@ class DynamicsSettings(Settings):
     """Adam learning rate (0 freezes the weights); the paper's 1e-4 (typical 1e-4 to 1e-3)"""
     steps_per_fit: int = setting(10, checks.non_negative_integer)
     """Adam steps per fit; the paper's 10 (the authors' code 30)"""
-    batch_size: int = setting(256, checks.integer)
+    minibatch_size: int = setting(256, checks.integer)
     """transitions per Adam step, drawn with replacement from the replay; 256"""
     replay_capacity: int = setting(100_000, checks.integer)
     """the replay keeps this many most recent transitions; 100,000"""
@@ -144,7 +111,7 @@ AUTHORS_MODEL = DynamicsSettings()
 BOOK_MODEL = DynamicsSettings(predict_delta=True, standardise=True, log_var_bounds=(-10.0, 0.5))
 #: The authors' model fitted on their code's schedule instead of the paper's:
 #: 30 Adam steps on minibatches of 64, a new optimiser for every fit.
-AUTHORS_CODE_FIT = DynamicsSettings(steps_per_fit=30, batch_size=64, fresh_optimizer=True)
+AUTHORS_CODE_FIT = DynamicsSettings(steps_per_fit=30, minibatch_size=64, fresh_optimizer=True)
 
 
 class GaussianDynamics(nn.Module):
@@ -217,7 +184,7 @@ class GaussianDynamics(nn.Module):
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(seed)
                 build()
-        self._generator = torch.Generator().manual_seed(seed + 1)
+        self._generator = torch.Generator().manual_seed(seeding.companion_seed(seed))
 
         # Standardisation statistics (identity unless settings.standardise) and bounds.
         low, high = settings.log_var_bounds
@@ -333,19 +300,19 @@ class GaussianDynamics(nn.Module):
         params = [p for modules, _ in layers for m in modules for p in (m.weight, m.bias)]
         if not fastmlp.adam_compatible(self.optimizer, params):
             return None
-        rows = min(self.replay.size, self.settings.batch_size)
+        rows = min(self.replay.size, self.settings.minibatch_size)
         return fastmlp.FlatMLP(layers, rows=rows, optimizer=self.optimizer)
 
     def _minibatches(self, n_steps: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """``n_steps`` minibatches (inputs, targets) from the replay: all of it while
-        it holds at most ``batch_size`` rows, else rows drawn with replacement."""
+        it holds at most ``minibatch_size`` rows, else rows drawn with replacement."""
         inputs, targets = self.replay.inputs, self.replay.targets
-        size, batch_size = self.replay.size, self.settings.batch_size
+        size, rows = self.replay.size, self.settings.minibatch_size
         for _ in range(n_steps):
-            if size <= batch_size:
+            if size <= rows:
                 yield inputs, targets
             else:
-                idx = torch.randint(size, (batch_size,), generator=self._generator)
+                idx = torch.randint(size, (rows,), generator=self._generator)
                 yield inputs[idx], targets[idx]
 
     def _steps_fast(self, net: fastmlp.FlatMLP, n_steps: int) -> list[float]:
@@ -382,14 +349,14 @@ class GaussianDynamics(nn.Module):
 
     def _update_statistics(self) -> None:
         """Standardisation statistics from everything in the replay."""
-        in_mean, in_std = _mean_std(self.replay.inputs)
+        in_mean, in_std = mean_std(self.replay.inputs)
         if self.discrete_actions:
             # One-hot columns are already on a unit scale; leave them as they are.
             in_mean[self.obs_dim :] = 0.0
             in_std[self.obs_dim :] = 1.0
         self.input_mean.copy_(in_mean)
         self.input_std.copy_(in_std)
-        t_mean, t_std = _mean_std(self.replay.targets)
+        t_mean, t_std = mean_std(self.replay.targets)
         self.target_mean.copy_(t_mean)
         self.target_std.copy_(t_std)
 
@@ -428,9 +395,3 @@ class GaussianDynamics(nn.Module):
             f"predict_delta={self.predict_delta}, standardise={self.settings.standardise}, "
             f"replay={self.replay.size}/{self.replay.capacity}"
         )
-
-
-def _mean_std(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    std, mean = torch.std_mean(x, dim=0, correction=0)
-    std = torch.where(std < _MIN_STD, torch.ones_like(std), std)
-    return mean, std

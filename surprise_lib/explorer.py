@@ -31,15 +31,11 @@ import pandas as pd
 
 from surprise_lib import checks, plots
 from surprise_lib.config import TeachingConfig
+from surprise_lib.costs import estimate_seconds
 from surprise_lib.envs import EXPERIMENTS
-from surprise_lib.sweeps import (
-    ETA_GRID_EXPERIMENTS,
-    ETA_MULTIPLIERS,
-    estimate_seconds,
-    eta_grid_values,
-)
+from surprise_lib.eta_grid import LAST, cell_figure, final_returns, grid_runs, png
+from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, ETA_MULTIPLIERS, eta_grid_values
 from surprise_lib.teaching import TeachingLoop
-from surprise_lib.weights import LAST, cell_figure, final_returns, grid_runs, png
 
 __all__ = ["LIVE_LIMIT_SECONDS", "grid_explorer", "live_config", "live_control", "live_run"]
 
@@ -90,7 +86,7 @@ def grid_explorer(
 
     A selector picks the experiment; the sliders snap to its grid's values
     and start at the paper's cell. Each cell shows its learning curves and
-    the grid's heat maps with the cell outlined (:func:`~surprise_lib.weights.cell_figure`).
+    the grid's heat maps with the cell outlined (:func:`~surprise_lib.eta_grid.cell_figure`).
     """
     panels = [_experiment_panel(grid_runs(root, e), e) for e in experiments]
     chooser = w.Dropdown(options=list(experiments), index=0, description="experiment")

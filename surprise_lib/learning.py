@@ -26,13 +26,13 @@ def gae(
     next_values: torch.Tensor,
     terminated: torch.Tensor,
     done: torch.Tensor,
-    gamma: float = 0.99,
-    lam: float = 0.98,
+    gamma: float,
+    gae_lambda: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Generalised advantage estimation on time-major (T, N) tensors.
 
     ``delta_t = r_t + gamma * V(s_{t+1}) * (1 - terminated_t) - V(s_t)`` and
-    ``A_t = delta_t + gamma * lam * (1 - done_t) * A_{t+1}``. A terminated step
+    ``A_t = delta_t + gamma * gae_lambda * (1 - done_t) * A_{t+1}``. A terminated step
     has no future value; a truncated one (time limit, or the batch's last
     step) keeps ``V(s_{t+1})`` as its bootstrap but does not pass advantage
     back across the episode boundary.
@@ -45,7 +45,7 @@ def gae(
     # The backward recursion runs in numpy: per step it touches only N numbers,
     # where torch's per-call overhead would dominate.
     deltas_np = deltas.detach().numpy()
-    carry = gamma * lam * (~done).numpy()
+    carry = gamma * gae_lambda * (~done).numpy()
     advantages = np.empty_like(deltas_np)
     running = np.zeros_like(deltas_np[0])
     for t in range(len(deltas_np) - 1, -1, -1):
@@ -78,7 +78,7 @@ class ValueSettings(Settings):
     """hidden tanh layers of the value MLP; garage's (128, 128)"""
     lr: float = setting(2.5e-4, checks.positive)
     """Adam learning rate of the value fit; 2.5e-4 (typical 1e-4 to 1e-3)"""
-    epochs: int = setting(10, checks.integer)
+    passes: int = setting(10, checks.integer)
     """passes over the batch per value fit; 10 (typical 1 to 20)"""
     minibatch_size: int = setting(64, checks.integer)
     """rows per Adam step of the value fit; 64 (typical 32 to 1024)"""
@@ -95,7 +95,7 @@ def fit_value_function(
     generator: torch.Generator | None = None,
 ) -> float:
     """Regress ``value_fn(obs)`` (N,) on ``returns`` (N,) by minibatch Adam;
-    returns the last epoch's mean squared error.
+    returns the last pass's mean squared error.
 
     With ``settings.fast``, a :class:`~surprise_lib.policies.ValueFunction`
     trained by ``torch.optim.Adam`` takes its steps in :mod:`surprise_lib.fastmlp`
@@ -107,18 +107,18 @@ def fit_value_function(
     net = fastmlp.network(value_fn, rows, optimizer, (obs, returns)) if settings.fast else None
     if net is None:
         return _fit_value_function_autograd(value_fn, optimizer, obs, returns, settings, generator)
-    last_epoch = 0.0
+    last_pass = 0.0
     with net:
-        for _ in range(settings.epochs):
-            last_epoch = 0.0
+        for _ in range(settings.passes):
+            last_pass = 0.0
             for x, y in minibatches(
                 obs, returns, size=settings.minibatch_size, generator=generator
             ):
                 loss, d_out = fastmlp.mse(net.forward(x), y.numpy())
                 net.backward(d_out)
                 net.step()
-                last_epoch += loss * len(x)
-    return last_epoch / obs.shape[0]
+                last_pass += loss * len(x)
+    return last_pass / obs.shape[0]
 
 
 def _fit_value_function_autograd(
@@ -130,13 +130,13 @@ def _fit_value_function_autograd(
     generator: torch.Generator | None,
 ) -> float:
     """:func:`fit_value_function` through autograd and ``optimizer.step()``."""
-    last_epoch = torch.zeros(())
-    for _ in range(settings.epochs):
-        last_epoch = torch.zeros(())
+    last_pass = torch.zeros(())
+    for _ in range(settings.passes):
+        last_pass = torch.zeros(())
         for x, y in minibatches(obs, returns, size=settings.minibatch_size, generator=generator):
             loss = torch.nn.functional.mse_loss(value_fn(x), y)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            last_epoch += loss.detach() * len(x)
-    return last_epoch.item() / obs.shape[0]
+            last_pass += loss.detach() * len(x)
+    return last_pass.item() / obs.shape[0]

@@ -34,7 +34,7 @@ class GaussianPolicy(nn.Module):
 
     Args:
         obs_dim, act_dim: sizes of observation and action.
-        hidden_sizes: hidden layers of the mean network, e.g. (128, 128).
+        hidden_sizes: hidden layers of the mean network (the settings say which).
         init_std: starting standard deviation (1.0 is garage's default).
     """
 
@@ -44,7 +44,7 @@ class GaussianPolicy(nn.Module):
         self,
         obs_dim: int,
         act_dim: int,
-        hidden_sizes: Sequence[int] = (128, 128),
+        hidden_sizes: Sequence[int],
         init_std: float = 1.0,
     ) -> None:
         super().__init__()
@@ -64,7 +64,7 @@ class CategoricalPolicy(nn.Module):
 
     discrete = True
 
-    def __init__(self, obs_dim: int, n_actions: int, hidden_sizes: Sequence[int] = (128, 128)):
+    def __init__(self, obs_dim: int, n_actions: int, hidden_sizes: Sequence[int]) -> None:
         super().__init__()
         self.obs_dim, self.n_actions = obs_dim, n_actions
         self.logits_net = mlp([obs_dim, *hidden_sizes, n_actions])
@@ -77,7 +77,7 @@ class CategoricalPolicy(nn.Module):
 class ValueFunction(nn.Module):
     """V(s), a tanh MLP with one output."""
 
-    def __init__(self, obs_dim: int, hidden_sizes: Sequence[int] = (128, 128)) -> None:
+    def __init__(self, obs_dim: int, hidden_sizes: Sequence[int]) -> None:
         super().__init__()
         self.net = mlp([obs_dim, *hidden_sizes, 1])
 

@@ -30,7 +30,7 @@ class PPOSettings(Settings):
     """Adam learning rate of the policy; 2.5e-4 (typical 1e-4 to 3e-3)"""
     clip: float = setting(0.2, checks.positive)
     """eps, the clipping range of the probability ratio; 0.2 (typical 0.1-0.3)"""
-    epochs: int = setting(10, checks.integer)
+    passes: int = setting(10, checks.integer)
     """passes over the batch per update; 10 (typical 3-20)"""
     minibatch_size: int = setting(64, checks.integer)
     """rows per Adam step; 64 (typical 32 to 4096)"""
@@ -70,7 +70,7 @@ def ppo_step(
     total = 0.0
     with net:
         old_logp = torch.from_numpy(head.log_prob(net.forward(obs, derivatives=False), act.numpy()))
-        for _ in range(s.epochs):
+        for _ in range(s.passes):
             total = 0.0
             batches = minibatches(
                 obs, act, old_logp, advantages, size=s.minibatch_size, generator=generator
@@ -99,7 +99,7 @@ def _ppo_step_autograd(
     with torch.no_grad():
         old_logp = policy(obs).log_prob(act)
     total = 0.0
-    for _ in range(s.epochs):
+    for _ in range(s.passes):
         total = 0.0
         batches = minibatches(
             obs, act, old_logp, advantages, size=s.minibatch_size, generator=generator

@@ -65,7 +65,7 @@ def sb3_trpo(
         cg_damping=s.trpo.cg_damping,
         line_search_shrinking_factor=s.trpo.backtrack_ratio,
         line_search_max_iter=s.trpo.max_backtracks,
-        n_critic_updates=s.value.epochs,
+        n_critic_updates=s.value.passes,
         target_kl=s.trpo.max_kl,
         **_shared(s, n_steps, seed),
     )
@@ -87,7 +87,7 @@ def sb3_ppo(envs: Any, n_steps: int, settings: LearnerSettings | None = None, se
         envs,
         learning_rate=s.ppo.lr,
         batch_size=s.ppo.minibatch_size,
-        n_epochs=s.ppo.epochs,
+        n_epochs=s.ppo.passes,
         clip_range=s.ppo.clip,
         ent_coef=0.0,
         **_shared(s, n_steps, seed),

@@ -31,6 +31,7 @@ import os
 import platform
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,7 @@ import pandas as pd
 
 import surprise_lib
 from surprise_lib.config import TeachingConfig
+from surprise_lib.settings import flatten, nest
 
 __all__ = [
     "MANIFEST_FORMAT",
@@ -50,7 +52,17 @@ __all__ = [
     "write_atomic",
 ]
 
-MANIFEST_FORMAT = "surprise_lib.run/1"
+MANIFEST_FORMAT = "surprise_lib.run/2"
+#: Formats this version reads; a run of format 1 names its settings as below.
+READABLE_FORMATS = ("surprise_lib.run/1", MANIFEST_FORMAT)
+#: Settings renamed since format 1 (old dotted name -> new): results written
+#: before a rename load under the new names.
+RENAMED = {
+    "dynamics.batch_size": "dynamics.minibatch_size",
+    "teacher.value.epochs": "teacher.value.passes",
+    "teacher.ppo.epochs": "teacher.ppo.passes",
+    "student.epochs": "student.passes",
+}
 STATUSES = ("pending", "running", "done", "failed", "interrupted")
 _REQUIRED = ("format", "status", "experiment", "method", "seed", "variant", "epochs")
 
@@ -161,12 +173,13 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
         raise ResultsError(f"{path}: missing") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ResultsError(f"{path}: not valid JSON ({err})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
+    if not isinstance(manifest, dict) or manifest.get("format") not in READABLE_FORMATS:
         found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
         raise ResultsError(
             f"{path}: not a surprise_lib run manifest (format {found!r}, "
-            f"expected {MANIFEST_FORMAT!r})"
+            f"expected one of {', '.join(map(repr, READABLE_FORMATS))})"
         )
+    manifest["changes"] = upgrade_changes(manifest.get("changes") or {})
     missing = [k for k in _REQUIRED if k not in manifest]
     if missing:
         raise ResultsError(f"{path}: missing field(s) {', '.join(missing)}")
@@ -187,9 +200,31 @@ def read_config(run_dir: Path, manifest: dict[str, Any] | None = None) -> Teachi
     if manifest is not None and manifest.get("config_sha256") not in (None, sha256(text)):
         raise ResultsError(f"{path}: does not match its manifest (another run's config?)")
     try:
-        return TeachingConfig.from_json(text)
-    except (json.JSONDecodeError, ValueError, TypeError) as err:
+        return TeachingConfig.from_dict(upgrade_config(json.loads(text)))
+    except (json.JSONDecodeError, ValueError, TypeError, AttributeError) as err:
         raise ResultsError(f"{path}: not a valid TeachingConfig ({err})") from None
+
+
+def _renamed(flat: dict[str, Any]) -> dict[str, Any]:
+    return {RENAMED.get(k, k): v for k, v in flat.items()}
+
+
+def upgrade_config(data: dict[str, Any]) -> dict[str, Any]:
+    """A configuration's data with the settings of :data:`RENAMED` under their new names."""
+    return nest(_renamed(flatten(data)))
+
+
+def upgrade_changes(changes: dict[str, Any]) -> dict[str, Any]:
+    """A manifest's ``changes`` (dotted names, or whole groups of settings) with
+    the settings of :data:`RENAMED` under their new names."""
+    out = {}
+    for key, value in changes.items():
+        if isinstance(value, dict) and not key.endswith("kwargs"):
+            value = nest(_renamed(flatten(value, f"{key}.")))
+            for part in key.split("."):
+                value = value[part]
+        out[RENAMED.get(key, key)] = value
+    return out
 
 
 def read_history(run_dir: Path, manifest: dict[str, Any]) -> pd.DataFrame:
@@ -239,6 +274,21 @@ def run_dirs(root: Path) -> list[Path]:
     return sorted(p.parent for p in Path(root).rglob("manifest.json"))
 
 
+# What a run writes before its first manifest (or keeps after losing it).
+_RUN_FILES = ("config.json", "history.csv", "checkpoint.pt", "run.lock")
+
+
+def orphan_dirs(root: Path) -> dict[Path, list[str]]:
+    """Folders under ``root`` that hold a run's files but no manifest.json (a run
+    killed before it wrote one, or a manifest deleted), with the files they hold."""
+    found: dict[Path, list[str]] = {}
+    for name in _RUN_FILES:
+        for path in Path(root).rglob(name):
+            if not (path.parent / "manifest.json").exists():
+                found.setdefault(path.parent, []).append(name)
+    return dict(sorted(found.items()))
+
+
 def load(root: str | os.PathLike, *, include_unfinished: bool = False) -> pd.DataFrame:
     """One long table of every finished run under ``root``.
 
@@ -255,6 +305,13 @@ def load(root: str | os.PathLike, *, include_unfinished: bool = False) -> pd.Dat
     root = Path(root)
     if not root.is_dir():
         raise ResultsError(f"{root}: no such results folder")
+    orphans = orphan_dirs(root)
+    if orphans:
+        names = ", ".join(p.relative_to(root).as_posix() for p in orphans)
+        warnings.warn(
+            f"{root}: skipped {len(orphans)} run folder(s) without a manifest.json: {names}",
+            stacklevel=2,
+        )
     frames = []
     for run_dir in run_dirs(root):
         manifest = read_manifest(run_dir)

@@ -34,13 +34,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from surprise_lib import backends, lifetime, results
+from surprise_lib import backends, lifetime, results, runfolder
+from surprise_lib.costs import estimate_seconds
 from surprise_lib.results import ResultsError, write_atomic
-from surprise_lib.sweeps import RunSpec, estimate_seconds
+from surprise_lib.sweeps import RunSpec
 
 __all__ = ["Outcome", "RunOptions", "State", "execute", "finished", "inspect", "run_all"]
 
-CHECKPOINT = "checkpoint.pt"
+CHECKPOINT = runfolder.CHECKPOINT
 LOCK = lifetime.LOCK
 
 
@@ -120,122 +121,6 @@ def finished(spec: RunSpec, run_dir: Path) -> bool:
     return inspect(spec, run_dir).kind == "done"
 
 
-def _manifest(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
-    c = spec.config
-    return {
-        "format": results.MANIFEST_FORMAT,
-        "status": status,
-        "experiment": c.experiment,
-        "method": c.method,
-        "seed": c.seed,
-        "variant": spec.variant,
-        "changes": spec.changes,
-        "epochs": c.epochs,
-        "snapshot_epochs": list(spec.snapshots),
-        "config_sha256": results.sha256(c.to_json(indent=1)),
-        **results.environment_info(),
-        "updated": results.now(),
-        "pid": os.getpid(),
-        **extra,
-    }
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    import json
-
-    write_atomic(path, json.dumps(data, indent=1, default=str))
-
-
-def _load_checkpoint(run_dir: Path, spec: RunSpec, restart: bool) -> dict[str, Any] | None:
-    import torch
-
-    path = run_dir / CHECKPOINT
-    if not path.exists():
-        return None
-    try:
-        state = torch.load(path, weights_only=True)
-        problem = None
-        if state.get("config_json") != spec.config.to_json():
-            problem = "was written by another configuration"
-        elif state.get("code_fingerprint") != results.code_fingerprint():
-            problem = (
-                f"was written by other code (fingerprint {state.get('code_fingerprint')}, "
-                f"this code {results.code_fingerprint()})"
-            )
-    except Exception as err:  # a torn or foreign file: torch raises many kinds
-        problem = f"cannot be read ({type(err).__name__}: {err})"
-    if problem is None:
-        return state
-    if restart:
-        path.unlink()
-        return None
-    raise ResultsError(f"{path} {problem}; pass restart to discard it and start again")
-
-
-def _save_policy(run_dir: Path, name: str, policy) -> str:
-    """Write ``policy``'s state dict to ``policies/<name>.pt``; returns the file name."""
-    import io
-
-    import torch
-
-    buffer = io.BytesIO()
-    torch.save(policy.state_dict(), buffer)
-    write_atomic(run_dir / "policies" / f"{name}.pt", buffer.getvalue())
-    return f"{name}.pt"
-
-
-def _save_snapshot(run_dir: Path, loop, epoch: int) -> None:
-    _save_policy(run_dir, f"teacher_epoch{epoch}", loop.teacher.policy)
-
-
-def _save_final_policies(run_dir: Path, loop) -> list[str]:
-    """The trained Teacher's policy and, where there is one, the Student's, kept
-    so that a reader can watch them (:mod:`surprise_lib.render`)."""
-    saved = [_save_policy(run_dir, "teacher_final", loop.teacher.policy)]
-    if loop.student is not None:
-        saved.append(_save_policy(run_dir, "student_final", loop.student))
-    return saved
-
-
-def _checkpoint(run_dir: Path, spec: RunSpec, loop) -> None:
-    import io
-
-    import torch
-
-    buffer = io.BytesIO()
-    state = {
-        "config_json": spec.config.to_json(),
-        "code_fingerprint": results.code_fingerprint(),
-        "loop": loop.state_dict(),
-    }
-    torch.save(state, buffer)
-    write_atomic(run_dir / CHECKPOINT, buffer.getvalue())
-
-
-def _write_progress(
-    run_dir: Path, spec: RunSpec, loop, status: str, started: str, **more: Any
-) -> str:
-    """history.csv, then the manifest that vouches for it (with ``more`` in it);
-    returns the CSV text."""
-    text = results.history_csv(loop.history())
-    write_atomic(run_dir / "history.csv", text)
-    rows = loop.rows
-    wall = rows[-1]["wall_time_s"] if rows else 0.0
-    steps = rows[-1]["teacher_env_steps"] + rows[-1].get("student_env_steps", 0) if rows else 0
-    extra = {
-        "epochs_done": len(rows),
-        "started": started,
-        "wall_time_s": wall,
-        "steps_per_second": steps / wall if wall > 0 else None,
-        "history_sha256": results.sha256(text),
-        **more,
-    }
-    if status == "done":
-        extra["ended"] = results.now()
-    _write_json(run_dir / "manifest.json", _manifest(spec, status, **extra))
-    return text
-
-
 def _epoch_bar(spec: RunSpec, done: int, progress: bool):
     from tqdm.auto import tqdm
 
@@ -244,9 +129,7 @@ def _epoch_bar(spec: RunSpec, done: int, progress: bool):
     return tqdm(total=c.epochs, initial=done, desc=desc, disable=not progress, leave=False)
 
 
-def _train(
-    spec: RunSpec, run_dir: Path, options: RunOptions, state: State, progress: bool
-) -> str:
+def _train(spec: RunSpec, run_dir: Path, options: RunOptions, state: State, progress: bool) -> str:
     """Train the run to its end (or until the process must stop: raises
     :class:`_Stop`); returns how it began ("" or "resumed from ...")."""
     import torch
@@ -256,7 +139,7 @@ def _train(
     torch.set_num_threads(1)
     cfg = spec.config
     loop = TeachingLoop(cfg)
-    checkpoint = _load_checkpoint(run_dir, spec, options.restart)
+    checkpoint = runfolder.load_checkpoint(run_dir, spec, options.restart)
     started = results.now()
     began = ""
     if checkpoint is not None:
@@ -265,13 +148,13 @@ def _train(
         began = f"resumed from its epoch-{len(loop.rows)} checkpoint"
         _say(f"resuming {spec.path} from its epoch-{len(loop.rows)} checkpoint")
     else:
-        _write_progress(run_dir, spec, loop, "running", started)
+        runfolder.write_progress(run_dir, spec, loop, "running", started)
     snapshots = set(spec.snapshots)
     last_saved = len(loop.rows)
     bar = _epoch_bar(spec, len(loop.rows), progress)
     while len(loop.rows) < cfg.epochs:
         if len(loop.rows) in snapshots:
-            _save_snapshot(run_dir, loop, len(loop.rows))
+            runfolder.save_snapshot(run_dir, loop, len(loop.rows))
         row = loop.epoch()
         bar.update()
         bar.set_postfix(
@@ -279,17 +162,17 @@ def _train(
         )
         stopping = lifetime.stop_reason() is not None
         if stopping or len(loop.rows) - last_saved >= options.checkpoint_every:
-            _checkpoint(run_dir, spec, loop)
+            runfolder.checkpoint(run_dir, spec, loop)
             last_saved = len(loop.rows)
             if stopping and len(loop.rows) < cfg.epochs:
-                _write_progress(run_dir, spec, loop, "interrupted", started)
+                runfolder.write_progress(run_dir, spec, loop, "interrupted", started)
                 raise _Stop
-            _write_progress(run_dir, spec, loop, "running", started)
+            runfolder.write_progress(run_dir, spec, loop, "running", started)
     if cfg.epochs in snapshots:
-        _save_snapshot(run_dir, loop, cfg.epochs)
-    final_policies = _save_final_policies(run_dir, loop)
+        runfolder.save_snapshot(run_dir, loop, cfg.epochs)
+    final_policies = runfolder.save_final_policies(run_dir, loop)
     bar.close()
-    _write_progress(run_dir, spec, loop, "done", started, final_policies=final_policies)
+    runfolder.write_progress(run_dir, spec, loop, "done", started, final_policies=final_policies)
     (run_dir / CHECKPOINT).unlink(missing_ok=True)
     return began
 
@@ -300,24 +183,12 @@ def _say(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def _gathered(run_dir: Path) -> dict[str, bytes]:
-    """Every file of a run folder (its checkpoint too, so that an interrupted
-    run can resume on another machine), by path relative to the folder."""
-    if not run_dir.is_dir():
-        return {}
-    return {
-        p.relative_to(run_dir).as_posix(): p.read_bytes()
-        for p in sorted(run_dir.rglob("*"))
-        if p.is_file() and not p.name.endswith(".tmp") and p.name != LOCK
-    }
-
-
 def sent_files(
     spec: RunSpec, out: str | os.PathLike, options: RunOptions
 ) -> dict[str, bytes] | None:
     """What the driver sends along with a task: with ``options.gather``, its
     copy of the run's folder (see :func:`execute`), else nothing."""
-    return _gathered(Path(out) / spec.path) if options.gather else None
+    return runfolder.gathered(Path(out) / spec.path) if options.gather else None
 
 
 def execute(
@@ -363,7 +234,7 @@ def execute(
 
 
 def _finished_outcome(spec: RunSpec, run_dir: Path, options: RunOptions) -> Outcome:
-    files = _gathered(run_dir) if options.gather else {}
+    files = runfolder.gathered(run_dir) if options.gather else {}
     return Outcome(str(spec.path), "skipped", "already done", 0.0, files)
 
 
@@ -397,10 +268,11 @@ def _execute_claimed(
         status, message = "interrupted", f"{lifetime.stop_reason()}; resumes from its checkpoint"
     except Exception:
         status, message = "failed", traceback.format_exc()
-        _write_json(
-            run_dir / "manifest.json", _manifest(spec, "failed", error=message, started=None)
+        runfolder.write_json(
+            run_dir / "manifest.json",
+            runfolder.manifest(spec, "failed", error=message, started=None),
         )
-    files = _gathered(run_dir) if options.gather else {}
+    files = runfolder.gathered(run_dir) if options.gather else {}
     return Outcome(str(spec.path), status, message, time.perf_counter() - start, files)
 
 

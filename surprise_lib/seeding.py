@@ -23,6 +23,13 @@ stream                 draws
 Streams never share a generator, so changing one part of the algorithm (say,
 the number of behaviour-cloning minibatches) leaves every other stream's
 draws as they were.
+
+Two older conventions derive integer seeds by counting up from a seed, and
+stay as they are because every committed run depends on them; they are named
+here so that no module counts on its own: :func:`copy_seeds` (environment
+copies and replayed episodes, gymnasium's ``reset(seed=s + i)``) and
+:func:`companion_seed` (a dynamics model's minibatch draws, one past the seed
+of its weights).
 """
 
 from __future__ import annotations
@@ -61,8 +68,14 @@ def int_seed(sequence: np.random.SeedSequence) -> int:
     return int(sequence.generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
-def numpy_generator(sequence: np.random.SeedSequence) -> np.random.Generator:
-    return np.random.default_rng(sequence)
+def copy_seeds(seed: int, n: int) -> list[int]:
+    """The reset seeds of ``n`` environment copies or episodes: ``seed, seed + 1, ...``."""
+    return [seed + i for i in range(n)]
+
+
+def companion_seed(seed: int) -> int:
+    """The seed of a second generator that belongs with one seeded by ``seed``."""
+    return seed + 1
 
 
 def torch_generator(sequence: np.random.SeedSequence) -> torch.Generator:

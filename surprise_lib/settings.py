@@ -9,23 +9,22 @@ written once, with its default, its check and its doc line::
     \"\"\"trust-region radius on the mean KL; the paper's 0.01 (typical 0.001-0.05)\"\"\"
 
 The doc line is the attribute docstring under the field: the command line
-(generated with tyro) shows it as the flag's help, and :func:`field_docs`
-reads it for everything else. On construction every field's value is checked
+(generated with tyro) shows it as the flag's help. On construction every field's value is checked
 against its type annotation (a boolean refuses ``-1``, an integer refuses
 ``2.5``, a tuple of widths refuses a string; lists become tuples) and then by
 its check. Settings round-trip through JSON: ``type(s).from_dict(s.to_dict())
 == s``, and an unknown or ill-typed key is an error that names it.
+Dotted names (``"teacher.trpo.max_kl"``) address one setting in the nested
+data: :func:`flatten` and :func:`nest` turn one form into the other, and
+:func:`changed` lists what one configuration changes against another.
 """
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import functools
-import inspect
 import json
 import math
-import textwrap
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -33,7 +32,7 @@ from typing import Any, Literal, TypeVar, Union
 
 from surprise_lib import checks
 
-__all__ = ["Settings", "field_docs", "nest", "override", "setting"]
+__all__ = ["Settings", "changed", "flatten", "nest", "setting"]
 
 S = TypeVar("S", bound="Settings")
 
@@ -213,56 +212,23 @@ def _conform_scalar(name: str, tp: Any, value: Any, bad: ValueError) -> Any:
     raise TypeError(f"{name}: unsupported settings type {tp!r}")
 
 
-@functools.cache
-def field_docs(cls: type) -> dict[str, str]:
-    """The attribute docstrings of a settings class (and its bases), by field name."""
-    docs: dict[str, str] = {}
-    for klass in reversed(cls.__mro__):
-        if klass is object or not dataclasses.is_dataclass(klass):
-            continue
-        try:
-            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
-        except (OSError, TypeError):
-            continue
-        body = tree.body[0].body
-        for node, after in zip(body[:-1], body[1:], strict=True):
-            if (
-                isinstance(node, ast.AnnAssign)
-                and isinstance(node.target, ast.Name)
-                and isinstance(after, ast.Expr)
-                and isinstance(after.value, ast.Constant)
-                and isinstance(after.value.value, str)
-            ):
-                docs[node.target.id] = " ".join(after.value.value.split())
-    return docs
+def _is_value_table(key: str) -> bool:
+    """Environment keyword tables are values (one setting), not nested settings."""
+    return key.endswith("kwargs")
 
 
-def override(settings: S, changes: Mapping[str, Any]) -> S:
-    """A copy of ``settings`` with dotted fields replaced, e.g.
-    ``override(cfg, {"teacher.trpo.max_kl": 0.02, "seed": 3})``.
-
-    Every changed level is rebuilt, so derived fields and checks run again.
-    """
-    nested: dict[str, dict[str, Any]] = {}
-    flat: dict[str, Any] = {}
-    names = {f.name for f in dataclasses.fields(settings)}
-    for key, value in changes.items():
-        head, _, rest = key.partition(".")
-        if head not in names:
-            raise ValueError(
-                f"unknown {type(settings).__name__} field {head!r} in override {key!r}; "
-                f"allowed: {', '.join(sorted(names))}"
-            )
-        if rest:
-            nested.setdefault(head, {})[rest] = value
+def flatten(nested: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested settings data as dotted keys, the inverse of :func:`nest`:
+    ``{"teacher": {"trpo": {"max_kl": 0.02}}}`` becomes
+    ``{"teacher.trpo.max_kl": 0.02}`` (environment keyword tables stay whole)."""
+    out: dict[str, Any] = {}
+    for key, value in nested.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and not _is_value_table(key):
+            out.update(flatten(value, f"{name}."))
         else:
-            flat[head] = value
-    for head, sub in nested.items():
-        current = flat.get(head, getattr(settings, head))
-        if not isinstance(current, Settings):
-            raise ValueError(f"{head} has no fields to override (got {list(sub)})")
-        flat[head] = override(current, sub)
-    return dataclasses.replace(settings, **flat)
+            out[name] = value
+    return out
 
 
 def nest(changes: Mapping[str, Any]) -> dict[str, Any]:
@@ -276,8 +242,14 @@ def nest(changes: Mapping[str, Any]) -> dict[str, Any]:
         for head in heads:
             level = level.setdefault(head, {})
             if not isinstance(level, dict):
-                raise ValueError(f"override {key!r} reaches inside {head!r}, which is a value")
+                raise ValueError(f"setting {key!r} reaches inside {head!r}, which is a value")
         if isinstance(level.get(last), dict) and not isinstance(value, Mapping):
-            raise ValueError(f"override {key!r} replaces a group of settings by a value")
+            raise ValueError(f"setting {key!r} replaces a group of settings by a value")
         level[last] = value
     return out
+
+
+def changed(base: Settings, other: Settings) -> dict[str, Any]:
+    """The settings of ``other`` that differ from ``base``'s, by dotted name."""
+    before = flatten(base.to_dict())
+    return {k: v for k, v in flatten(other.to_dict()).items() if before.get(k, ...) != v}

@@ -78,7 +78,13 @@ def status_table(root: str | os.PathLike) -> pd.DataFrame:
                 "note": (manifest.get("error") or "").strip().splitlines()[-1:][0:1],
             }
         )
+    for run_dir, files in results.orphan_dirs(root).items() if root.is_dir() else ():
+        note = f"no manifest.json (holds {', '.join(files)}): killed before its first one?"
+        rows.append({"run": run_dir.relative_to(root).as_posix(), "status": "unreadable",
+                     "note": note})  # fmt: skip
     table = pd.DataFrame(rows)
+    if not table.empty:
+        table = table.sort_values("run", kind="stable", ignore_index=True)
     if "note" in table:
         table["note"] = table["note"].map(
             lambda n: n[0] if isinstance(n, list) and n else (n or "")

@@ -30,9 +30,9 @@ from typing import Any
 from surprise_lib import checks
 from surprise_lib.config import METHODS, PAPER_SETTINGS, TeachingConfig
 from surprise_lib.dynamics import AUTHORS_CODE_FIT, BOOK_MODEL
-from surprise_lib.envs import CARTPOLE, EXPERIMENTS, HALFCHEETAH, MOUNTAINCAR
+from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.sequential import Plan, plan_from_dict
-from surprise_lib.settings import nest
+from surprise_lib.settings import flatten, nest
 
 __all__ = [
     "ETA_GRID_EXPERIMENTS",
@@ -41,11 +41,8 @@ __all__ = [
     "RunSpec",
     "Sweep",
     "Variant",
-    "estimate_seconds",
     "eta_grid_values",
     "load_sweep",
-    "measured_speeds",
-    "speed_key",
 ]
 
 
@@ -136,96 +133,6 @@ class Sweep:
                         )
                         specs.append(RunSpec(config, variant.label, changes, snaps))
         return specs
-
-
-# Teacher env steps per second of one run, measured with this library's runner
-# on a 2-core Intel Xeon running two runs at once: the median over the
-# committed results' runs on that machine (``measured_speeds(results_folder,
-# cpu=REFERENCE_CPU)``, rounded to 50). Keyed by (environment, method, whether
-# the fast minibatch loops are on). HalfCheetah's TRPO and PPO never ran on
-# that machine; they get the speed of ours, which overstates their cost (on a
-# slower machine, two runs each, they ran at 1.6 and 1.2 times it). A key with
-# no entry (say fast loops for surprise) takes its method's default-path speed.
-# Only used to estimate a sweep's cost before it runs; ``--dry-run`` prefers the
-# speeds of finished runs on the machine it runs on (:func:`measured_speeds`).
-REFERENCE_CPU = "Intel(R) Xeon(R) Processor"
-MEASURED_STEPS_PER_SECOND = {
-    (MOUNTAINCAR, "ours", False): 1900.0,
-    (MOUNTAINCAR, "surprise", False): 2050.0,
-    (MOUNTAINCAR, "trpo", False): 2650.0,
-    (MOUNTAINCAR, "ppo", False): 1650.0,
-    (CARTPOLE, "ours", False): 2350.0,
-    (CARTPOLE, "surprise", False): 2700.0,
-    (CARTPOLE, "trpo", False): 5250.0,
-    (CARTPOLE, "ppo", False): 3900.0,
-    (HALFCHEETAH, "ours", False): 3550.0,
-    (HALFCHEETAH, "surprise", False): 3550.0,
-    (HALFCHEETAH, "trpo", False): 3550.0,
-    (HALFCHEETAH, "ppo", False): 3550.0,
-    (MOUNTAINCAR, "ours", True): 4400.0,
-    (CARTPOLE, "ours", True): 4100.0,
-}
-
-SpeedKey = tuple[str, str, bool]
-
-
-def uses_fast_loops(config: TeachingConfig) -> bool:
-    """Whether a run takes the fast minibatch loops (value fit, cloning, dynamics fits)."""
-    return config.teacher.value.fast and config.student.fast and config.dynamics.fast
-
-
-def speed_key(config: TeachingConfig) -> SpeedKey:
-    """The (environment, method, fast loops) a run's speed is looked up by."""
-    return config.env_id, config.method, uses_fast_loops(config)
-
-
-def measured_speeds(
-    root: str | Path, *, cpu: str | None = None
-) -> dict[SpeedKey, tuple[float, int]]:
-    """Median Teacher env steps per second of the finished runs under ``root``.
-
-    Keyed like :data:`MEASURED_STEPS_PER_SECOND`; each value is (median speed,
-    number of runs). With ``cpu``, only runs whose manifest names that CPU
-    model count (a speed measured on another machine says little about this
-    one). Folders that cannot be read as a finished run are left out.
-    """
-    import statistics
-
-    from surprise_lib import results
-
-    speeds: dict[SpeedKey, list[float]] = {}
-    root = Path(root)
-    for run_dir in results.run_dirs(root) if root.is_dir() else []:
-        try:
-            manifest = results.read_manifest(run_dir)
-            if manifest["status"] != "done" or (cpu is not None and manifest.get("cpu") != cpu):
-                continue
-            config = results.read_config(run_dir, manifest)
-        except results.ResultsError:
-            continue
-        wall = manifest.get("wall_time_s")
-        if isinstance(wall, int | float) and wall > 0:
-            steps = (manifest.get("epochs_done") or config.epochs) * config.batch_size
-            speeds.setdefault(speed_key(config), []).append(steps / wall)
-    return {k: (statistics.median(v), len(v)) for k, v in sorted(speeds.items())}
-
-
-def estimate_seconds(
-    config: TeachingConfig, speeds: dict[SpeedKey, tuple[float, int]] | None = None
-) -> float:
-    """Estimated single-core wall time of a run: its Teacher steps over a speed.
-
-    The speed is ``speeds[key]`` when given and present (see
-    :func:`measured_speeds`), else :data:`MEASURED_STEPS_PER_SECOND`'s.
-    """
-    key = speed_key(config)
-    if speeds and key in speeds:
-        rate = speeds[key][0]
-    else:
-        rate = MEASURED_STEPS_PER_SECOND.get(key)
-        if rate is None:
-            rate = MEASURED_STEPS_PER_SECOND[(*key[:2], False)]
-    return config.epochs * config.batch_size / rate
 
 
 CLASSIC_SEEDS = tuple(range(10))
@@ -395,9 +302,11 @@ def load_sweep(name_or_file: str) -> Sweep:
 
 
 def sweep_from_dict(data: dict[str, Any], source: str = "sweep") -> Sweep:
+    """A :class:`Sweep` from a sweep file's data (every field of :class:`Sweep`,
+    variants and changes as tables of dotted or nested setting names)."""
     allowed = {
-        "name", "experiments", "methods", "seeds", "variants", "base",
-        "seeds_by_experiment", "snapshots", "description", "plan",
+        "name", "experiments", "methods", "seeds", "variants", "base", "seeds_by_experiment",
+        "variants_by_experiment", "snapshots", "description", "plan",
     }  # fmt: skip
     unknown = sorted(set(data) - allowed)
     if unknown:
@@ -407,11 +316,9 @@ def sweep_from_dict(data: dict[str, Any], source: str = "sweep") -> Sweep:
     for key in ("name", "experiments", "methods"):
         if key not in data:
             raise ValueError(f"{source}: missing key {key!r}")
-    variants = []
-    for i, v in enumerate(data.get("variants", [{}])):
-        if not isinstance(v, dict) or set(v) - {"label", "changes"}:
-            raise ValueError(f"{source}: variants[{i}] must be a table of label and changes")
-        variants.append(Variant(v.get("label", "default"), dict(_flatten(v.get("changes", {})))))
+    by_experiment = data.get("variants_by_experiment", {})
+    if not isinstance(by_experiment, dict):
+        raise ValueError(f"{source}: variants_by_experiment must be a table of variant lists")
     plan = None
     if "plan" in data:
         if len(data["experiments"]) != 1:
@@ -424,23 +331,24 @@ def sweep_from_dict(data: dict[str, Any], source: str = "sweep") -> Sweep:
         methods=tuple(data["methods"]),
         seeds=tuple(data.get("seeds", seeds)),
         plan=plan,
-        variants=tuple(variants),
-        base=dict(_flatten(data.get("base", {}))),
+        variants=_variants(data.get("variants", [{}]), f"{source}: variants"),
+        variants_by_experiment={
+            k: _variants(v, f"{source}: variants_by_experiment.{k}")
+            for k, v in by_experiment.items()
+        },
+        base=flatten(data.get("base", {})),
         seeds_by_experiment={k: tuple(v) for k, v in data.get("seeds_by_experiment", {}).items()},
         snapshots={k: tuple(v) for k, v in data.get("snapshots", {}).items()},
         description=str(data.get("description", "")),
     )
 
 
-# Keyword arguments of environments are values, not nested settings.
-_VALUE_TABLES = ("teacher_env_kwargs", "student_env_kwargs")
-
-
-def _flatten(changes: dict[str, Any], prefix: str = ""):
-    """TOML tables of settings as dotted keys (environment keyword tables kept whole)."""
-    for key, value in changes.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and key not in _VALUE_TABLES:
-            yield from _flatten(value, f"{name}.")
-        else:
-            yield name, value
+def _variants(entries: Any, where: str) -> tuple[Variant, ...]:
+    if not isinstance(entries, list):
+        raise ValueError(f"{where} must be a list of tables of label and changes")
+    variants = []
+    for i, v in enumerate(entries):
+        if not isinstance(v, dict) or set(v) - {"label", "changes"}:
+            raise ValueError(f"{where}[{i}] must be a table of label and changes")
+        variants.append(Variant(v.get("label", "default"), flatten(v.get("changes", {}))))
+    return tuple(variants)

@@ -52,17 +52,17 @@ class TRPOSettings(Settings):
 def conjugate_gradient(
     matrix_vector: Callable[[torch.Tensor], torch.Tensor],
     b: torch.Tensor,
-    iterations: int = 10,
+    cg_iterations: int,
     tolerance: float = 1e-10,
 ) -> torch.Tensor:
     """Approximately solve ``A x = b`` for symmetric positive definite ``A``
-    given only ``v -> A v``; exact after ``len(b)`` iterations in exact
-    arithmetic."""
+    given only ``v -> A v``; at most ``cg_iterations`` iterations (exact
+    after ``len(b)`` in exact arithmetic)."""
     x = torch.zeros_like(b)
     r = b.clone()
     p = b.clone()
     r_dot = r @ r
-    for _ in range(iterations):
+    for _ in range(cg_iterations):
         if r_dot < tolerance:
             break
         ap = matrix_vector(p)
@@ -87,9 +87,9 @@ class TRPOStats:
 
 
 def fisher_vector_product(
-    grad_kl: torch.Tensor, params: Sequence[torch.Tensor], v: torch.Tensor, damping: float = 0.0
+    grad_kl: torch.Tensor, params: Sequence[torch.Tensor], v: torch.Tensor, cg_damping: float
 ) -> torch.Tensor:
-    """``(F + damping I) v``, with ``F`` the Hessian of the mean KL at the old policy.
+    """``(F + cg_damping I) v``, with ``F`` the Hessian of the mean KL at the old policy.
 
     ``grad_kl`` is the flat gradient of the KL with respect to ``params``,
     built with ``create_graph=True``; differentiating ``grad_kl . v`` once more
@@ -97,7 +97,7 @@ def fisher_vector_product(
     kept, so one ``grad_kl`` serves every CG iteration.
     """
     hv = torch.autograd.grad(grad_kl @ v, params, retain_graph=True)
-    return torch.cat([h.reshape(-1) for h in hv]) + damping * v
+    return torch.cat([h.reshape(-1) for h in hv]) + cg_damping * v
 
 
 def trpo_step(
@@ -157,7 +157,7 @@ def _trpo_step_fast(
         net.backward(head.metric(net.jvp(v), v) / n)
         return torch.from_numpy(net.grad.copy()) + s.cg_damping * v
 
-    direction = conjugate_gradient(fisher, grad, s.cg_iterations)
+    direction = conjugate_gradient(fisher, grad, cg_iterations=s.cg_iterations)
     curvature = direction @ fisher(direction)
     if not torch.isfinite(curvature) or curvature <= 0:
         return TRPOStats(before, before, 0.0, 0, False)
@@ -199,7 +199,7 @@ def _trpo_step_autograd(
     def fisher(v: torch.Tensor) -> torch.Tensor:
         return fisher_vector_product(grad_kl, params, v, s.cg_damping)
 
-    direction = conjugate_gradient(fisher, grad, s.cg_iterations)
+    direction = conjugate_gradient(fisher, grad, cg_iterations=s.cg_iterations)
     curvature = direction @ fisher(direction)
     old_params = parameters_to_vector(params).detach().clone()
     before = objective.item()

@@ -71,7 +71,9 @@ def test_gae_by_hand_matches_library(chapter4, gamma, lam):
     next_values = torch.randn(t, n, generator=g, dtype=torch.float64)
     terminated = torch.rand(t, n, generator=g) < 0.05
     done = terminated | (torch.rand(t, n, generator=g) < 0.05)
-    expected, _ = learning.gae(rewards, values, next_values, terminated, done, gamma, lam)
+    expected, _ = learning.gae(
+        rewards, values, next_values, terminated, done, gamma=gamma, gae_lambda=lam
+    )
     by_hand = torch.stack(
         [
             chapter4["gae_by_hand"](
@@ -97,7 +99,7 @@ def test_cg_by_hand_matches_library(chapter4, iterations):
     m = torch.randn(12, 12, generator=g, dtype=torch.float64)
     a = m @ m.T + 0.1 * torch.eye(12, dtype=torch.float64)
     b = torch.randn(12, generator=g, dtype=torch.float64)
-    expected = trpo.conjugate_gradient(lambda v: a @ v, b, iterations)
+    expected = trpo.conjugate_gradient(lambda v: a @ v, b, cg_iterations=iterations)
     torch.testing.assert_close(
         chapter4["cg_by_hand"](lambda v: a @ v, b, iterations), expected, rtol=1e-12, atol=1e-12
     )

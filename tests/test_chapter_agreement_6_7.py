@@ -59,7 +59,7 @@ def test_chapter6_clone_by_hand_matches_library(chapter6):
     )  # fmt: skip
     losses_b = behaviour_clone(
         b, torch.optim.Adam(b.parameters(), lr=1e-3), obs, act,
-        CloneSettings(minibatches_per_epoch=16, epochs=3), torch.Generator().manual_seed(2),
+        CloneSettings(minibatches_per_epoch=16, passes=3), torch.Generator().manual_seed(2),
     )  # fmt: skip
     assert len(losses_a) == len(losses_b)
     np.testing.assert_allclose(losses_a, losses_b, rtol=1e-5)

@@ -98,7 +98,7 @@ def test_model_distribution_shapes_and_log_prob():
 
 
 def test_fit_reports_the_nll_of_its_batch():
-    """With lr=0 the weights stay put; with fewer transitions than `batch_size` each
+    """With lr=0 the weights stay put; with fewer transitions than `minibatch_size` each
     step uses all of them, so every reported loss equals the mean closed-form NLL
     of the data in observation units (rel. 1e-4)."""
     torch.manual_seed(0)
@@ -330,7 +330,7 @@ def test_bad_discrete_actions(act, message):
         {"log_var_bounds": (-math.inf, 1.0)},
         {"lr": -1e-3},
         {"lr": math.nan},
-        {"batch_size": 0},
+        {"minibatch_size": 0},
         {"replay_capacity": 0},
         {"steps_per_fit": -1},
     ],
@@ -379,13 +379,13 @@ def test_state_dict_round_trip_gives_identical_outputs_and_training():
     """Saving with torch.save and loading with weights_only=True into a fresh model
     gives bit-identical predictions, and further fits of the two agree bit for bit
     (replay, Adam moments and minibatch generator are restored too)."""
-    model = fitted_model(batch_size=64)
+    model = fitted_model(minibatch_size=64)
     model.fit(*random_batch(200, seed=1))
     buf = io.BytesIO()
     torch.save(model.state_dict(), buf)
     buf.seek(0)
     torch.manual_seed(123)  # a different initialisation, overwritten by the load
-    clone = make_model(2, 1, SMALL, batch_size=64)
+    clone = make_model(2, 1, SMALL, minibatch_size=64)
     clone.load_state_dict(torch.load(buf, weights_only=True))
 
     obs, act, next_obs = random_batch(50, seed=2)
@@ -401,7 +401,7 @@ def test_state_dict_round_trip_gives_identical_outputs_and_training():
 
 
 def _train(seed=None):
-    model = make_model(2, 1, SMALL, batch_size=32, seed=seed)
+    model = make_model(2, 1, SMALL, minibatch_size=32, seed=seed)
     losses = []
     for i in range(3):
         losses += model.fit(*random_batch(100, seed=i))

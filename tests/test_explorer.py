@@ -17,7 +17,7 @@ import torch
 from ipywidgets.widgets.widget_link import Link
 from PIL import Image
 
-from surprise_lib import explorer, weights
+from surprise_lib import eta_grid, explorer
 from surprise_lib.analysis import per_seed
 from surprise_lib.runner import execute
 from surprise_lib.sweeps import Sweep, Variant, eta_grid_values
@@ -47,73 +47,73 @@ def grid_root(tmp_path_factory) -> Path:
 
 
 def test_grid_runs_reads_only_grid_cells_and_their_weights(grid_root: Path) -> None:
-    runs = weights.grid_runs(grid_root, EXPERIMENT)
+    runs = eta_grid.grid_runs(grid_root, EXPERIMENT)
     assert set(zip(runs.eta0_teacher, runs.eta0_student, strict=True)) == set(CELLS)
     assert len(runs) == len(CELLS) * 2 * 3  # cells x seeds x epochs
     assert all((grid_root / r / "manifest.json").is_file() for r in runs.run.unique())
-    assert weights.grid_runs(grid_root, "cartpole-xlimit").empty  # nothing run yet
+    assert eta_grid.grid_runs(grid_root, "cartpole-xlimit").empty  # nothing run yet
 
 
 def test_grid_runs_of_a_task_with_only_other_runs_is_empty(tmp_path: Path) -> None:
     spec = Sweep("one", (EXPERIMENT,), ("ours",), (0,), base={"epochs": 1, "batch_size": 200})
     assert execute(spec.runs()[0], tmp_path).status == "done"
-    assert weights.grid_runs(tmp_path, EXPERIMENT).empty
+    assert eta_grid.grid_runs(tmp_path, EXPERIMENT).empty
     with pytest.raises(ValueError, match="experiment"):
-        weights.grid_runs(grid_root, "mountaincar-powr")
+        eta_grid.grid_runs(grid_root, "mountaincar-powr")
 
 
 def test_final_returns_are_the_seed_mean_of_each_runs_last_epochs(grid_root: Path) -> None:
-    runs = weights.grid_runs(grid_root, EXPERIMENT)
-    finals = weights.final_returns(runs, "student_return")
-    by_seed = per_seed(runs, "student_return", weights.LAST)
+    runs = eta_grid.grid_runs(grid_root, EXPERIMENT)
+    finals = eta_grid.final_returns(runs, "student_return")
+    by_seed = per_seed(runs, "student_return", eta_grid.LAST)
     for t, s in CELLS:
         label = f"eta0_teacher={t:g},eta0_student={s:g}"
         values = by_seed.xs(label, level="variant")
         assert finals.loc[(t, s), "mean"] == pytest.approx(values.mean())
         assert finals.loc[(t, s), "std"] == pytest.approx(values.std(), nan_ok=True)
         assert finals.loc[(t, s), "seeds"] == 2
-    assert weights.final_returns(runs.iloc[:0], "student_return").empty
+    assert eta_grid.final_returns(runs.iloc[:0], "student_return").empty
 
 
 def test_tables_of_the_grid(grid_root: Path) -> None:
-    runs = weights.grid_runs(grid_root, EXPERIMENT)
-    finals = weights.final_returns(runs, "teacher_return")
-    table = weights.final_table(runs, "teacher_return")
+    runs = eta_grid.grid_runs(grid_root, EXPERIMENT)
+    finals = eta_grid.final_returns(runs, "teacher_return")
+    table = eta_grid.final_table(runs, "teacher_return")
     assert table.loc[ETAS_T[2], ETAS_S[2]] == pytest.approx(finals.loc[CELLS[0], "mean"])
     assert math.isnan(table.loc[ETAS_T[0], ETAS_S[2]])  # a cell not run
-    goals = weights.goal_table(runs)
-    by_seed = per_seed(runs, "teacher_return", weights.LAST)
+    goals = eta_grid.goal_table(runs)
+    by_seed = per_seed(runs, "teacher_return", eta_grid.LAST)
     label = f"eta0_teacher={ETAS_T[2]:g},eta0_student={ETAS_S[2]:g}"
     assert goals.loc[ETAS_T[2], ETAS_S[2]] == (by_seed.xs(label, level="variant") > 0).sum()
-    row = weights.along_student_weight(runs, EXPERIMENT)
+    row = eta_grid.along_student_weight(runs, EXPERIMENT)
     assert list(row.eta0_S) == [ETAS_S[2]]  # the only nonzero weight run at the paper's eta0_T
     zero = by_seed.xs(f"eta0_teacher={ETAS_T[2]:g},eta0_student=0", level="variant")
-    expected = per_seed(runs, "student_return", weights.LAST)
+    expected = per_seed(runs, "student_return", eta_grid.LAST)
     diff = (
         expected.xs(label, level="variant").mean()
         - expected.xs(f"eta0_teacher={ETAS_T[2]:g},eta0_student=0", level="variant").mean()
     )
     assert row.difference.iloc[0] == pytest.approx(diff, abs=0.05) and len(zero) == 2
-    assert weights.along_student_weight(runs.iloc[:0], EXPERIMENT).empty
-    by_weight = weights.pooled(runs, "eta0_teacher")
+    assert eta_grid.along_student_weight(runs.iloc[:0], EXPERIMENT).empty
+    by_weight = eta_grid.pooled(runs, "eta0_teacher")
     assert by_weight.loc[ETAS_T[2], "runs"] == 4  # two cells of two seeds at the paper's eta0_T
     at_paper = by_seed[by_seed.index.get_level_values("variant").str.startswith(
         f"eta0_teacher={ETAS_T[2]:g},")]  # fmt: skip
     assert by_weight.loc[ETAS_T[2], "Teachers at the goal"] == (at_paper > 0).sum()
     with pytest.raises(ValueError, match="by"):
-        weights.pooled(runs, "eta0")
+        eta_grid.pooled(runs, "eta0")
 
 
 def test_cell_figure_refuses_a_cell_off_the_grid(grid_root: Path) -> None:
-    runs = weights.grid_runs(grid_root, EXPERIMENT)
+    runs = eta_grid.grid_runs(grid_root, EXPERIMENT)
     with pytest.raises(ValueError, match="not on mountaincar-power's grid"):
-        weights.cell_figure(runs, EXPERIMENT, (0.02, 0.05))
+        eta_grid.cell_figure(runs, EXPERIMENT, (0.02, 0.05))
 
 
 def test_png_reduces_a_plot_to_a_palette_that_looks_the_same(grid_root: Path) -> None:
-    runs = weights.grid_runs(grid_root, EXPERIMENT)
-    full = weights.png(weights.cell_figure(runs, EXPERIMENT, CELLS[0]), colors=None)
-    small = weights.png(weights.cell_figure(runs, EXPERIMENT, CELLS[0]))
+    runs = eta_grid.grid_runs(grid_root, EXPERIMENT)
+    full = eta_grid.png(eta_grid.cell_figure(runs, EXPERIMENT, CELLS[0]), colors=None)
+    small = eta_grid.png(eta_grid.cell_figure(runs, EXPERIMENT, CELLS[0]))
     assert full.startswith(b"\x89PNG") and small.startswith(b"\x89PNG")
     with Image.open(io.BytesIO(full)) as a, Image.open(io.BytesIO(small)) as b:
         assert b.mode == "P" and a.size == b.size
@@ -124,7 +124,7 @@ def test_png_reduces_a_plot_to_a_palette_that_looks_the_same(grid_root: Path) ->
     assert len(small) < 0.6 * len(full)
     for bad in (1, 257, 2.5, "many"):
         with pytest.raises(ValueError, match=f"colors must be .*; got {bad!r}"):
-            weights.png(plt.figure(), colors=bad)
+            eta_grid.png(plt.figure(), colors=bad)
 
 
 def _links(widget: w.Widget) -> list[tuple[w.Widget, str, w.Widget, str]]:

@@ -86,7 +86,7 @@ def test_value_fit_step_equals_autograd_and_adam(fused):
     torch.manual_seed(0)
     value_fn, obs, returns = ValueFunction(3, (32, 16)), torch.randn(80, 3), 3 * torch.randn(80)
     slow = copy.deepcopy(value_fn)
-    one_step = learning.ValueSettings(fast=True, epochs=1, minibatch_size=80)
+    one_step = learning.ValueSettings(fast=True, passes=1, minibatch_size=80)
     fast_opt, slow_opt = adam(value_fn, fused=fused), adam(slow, fused=fused)
     loss = learning.fit_value_function(value_fn, fast_opt, obs, returns, one_step)
 
@@ -111,7 +111,7 @@ def test_a_network_ending_in_an_activation():
     ref = reference_grads(
         value_fn, lambda m: torch.nn.functional.mse_loss(m(obs.double()), returns.double())
     )
-    one_step = learning.ValueSettings(fast=True, epochs=1, minibatch_size=40)
+    one_step = learning.ValueSettings(fast=True, passes=1, minibatch_size=40)
     learning.fit_value_function(value_fn, adam(value_fn), obs, returns, one_step)
     for p, q in zip(value_fn.parameters(), ref.parameters(), strict=True):
         torch.testing.assert_close(p.grad, q.grad.float(), **GRAD)
@@ -175,7 +175,7 @@ def test_ppo_step_equals_autograd_and_adam(index):
     policy = policies()[index]
     obs, act, adv = batch(policy)
     slow = copy.deepcopy(policy)
-    s = ppo.PPOSettings(fast=True, epochs=1, minibatch_size=len(obs))
+    s = ppo.PPOSettings(fast=True, passes=1, minibatch_size=len(obs))
     fast_opt, slow_opt = adam(policy, fused=True), adam(slow, fused=True)
     objective = ppo.ppo_step(policy, fast_opt, obs, act, adv, s)
     expected = ppo._ppo_step_autograd(slow, slow_opt, obs, act, adv, s, None)
@@ -253,7 +253,7 @@ def test_dynamics_fit_step_equals_autograd_and_adam(settings, discrete):
     """One Adam step of the Gaussian NLL with the soft-clamped log-variance,
     with and without standardisation and the change of state as target; the
     replay larger than a minibatch, so the step draws its rows."""
-    fast, slow = model_pair(replace(settings, batch_size=64), discrete=discrete)
+    fast, slow = model_pair(replace(settings, minibatch_size=64), discrete=discrete)
     with torch.no_grad():  # log-variances at and beyond both bounds
         for m in (fast, slow):
             m.log_var_head.bias.copy_(torch.tensor([-4.0, 0.0, 4.0]))
@@ -273,7 +273,7 @@ def test_dynamics_fit_step_equals_autograd_and_adam(settings, discrete):
 def test_dynamics_gradient_equals_float64_autograd(settings):
     """The gradient of one step (the whole replay as its minibatch) against
     autograd through a float64 copy of the model, standardisation included."""
-    fast, _ = model_pair(replace(settings, batch_size=512))
+    fast, _ = model_pair(replace(settings, minibatch_size=512))
     with torch.no_grad():
         fast.log_var_head.bias.copy_(torch.tensor([-4.0, 0.0, 4.0]))
     ref = copy.deepcopy(fast)
@@ -372,7 +372,7 @@ def test_trajectories_of_every_fit_stay_together():
     loose = {"rtol": 1e-3, "atol": 1e-4}
     torch.manual_seed(0)
     obs, returns = torch.randn(700, 2), 5 * torch.randn(700)
-    value_fn = ValueFunction(2)
+    value_fn = ValueFunction(2, (128, 128))
     slow_value = copy.deepcopy(value_fn)
     fast_opt, slow_opt = adam(value_fn, 2.5e-4, fused=True), adam(slow_value, 2.5e-4, fused=True)
     gens = [torch.Generator().manual_seed(3) for _ in range(2)]
@@ -412,7 +412,7 @@ def test_trajectories_of_every_fit_stay_together():
             gens[1],
         )
         assert a == pytest.approx(b, rel=1e-3, abs=1e-6)
-        s = bc.CloneSettings(fast=True, epochs=5)
+        s = bc.CloneSettings(fast=True, passes=5)
         a = bc.behaviour_clone(policy, fast_opt, obs, act, s, gens[0])
         b = bc._behaviour_clone_autograd(slow, slow_opt, obs, act, s, 32, gens[1])
         np.testing.assert_allclose(a, b, rtol=1e-4)
@@ -498,7 +498,7 @@ def test_unknown_modules_and_optimizers_take_the_autograd_path():
         a_fn, b_fn = copy.deepcopy(value_fn), copy.deepcopy(value_fn)
         opt = make(a_fn)
         assert fastmlp.network(a_fn, 8, opt, (obs, adv)) is None
-        s = learning.ValueSettings(fast=True, epochs=2)
+        s = learning.ValueSettings(fast=True, passes=2)
         a = learning.fit_value_function(a_fn, opt, obs, adv, s, torch.Generator().manual_seed(0))
         gen = torch.Generator().manual_seed(0)
         b = learning._fit_value_function_autograd(b_fn, make(b_fn), obs, adv, s, gen)
@@ -531,14 +531,14 @@ def test_the_fast_switch_chooses_the_path(monkeypatch):
     monkeypatch.setattr(fastmlp.FlatMLP, "__enter__", counting)
     torch.manual_seed(0)
     obs, returns = torch.randn(200, 2), torch.randn(200)
-    value_fn = ValueFunction(2)
+    value_fn = ValueFunction(2, (128, 128))
     opt = adam(value_fn, 2.5e-4, fused=True)
-    learning.fit_value_function(value_fn, opt, obs, returns, learning.ValueSettings(epochs=1))
+    learning.fit_value_function(value_fn, opt, obs, returns, learning.ValueSettings(passes=1))
     model = GaussianDynamics(3, 2, (16,), seed=0)
     model.fit(*transitions(50))
     assert entered == []
     learning.fit_value_function(
-        value_fn, opt, obs, returns, learning.ValueSettings(epochs=1, fast=True)
+        value_fn, opt, obs, returns, learning.ValueSettings(passes=1, fast=True)
     )
     fast_model = GaussianDynamics(3, 2, (16,), settings=DynamicsSettings(fast=True), seed=0)
     fast_model.fit(*transitions(50))

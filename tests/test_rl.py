@@ -28,7 +28,7 @@ def test_gae_hand_computed():
     v_next = torch.tensor([[1.0], [9.0], [0.4], [2.0]])  # 9.0 must be ignored: terminal
     terminated = torch.tensor([[False], [True], [False], [False]])
     done = torch.tensor([[False], [True], [False], [False]])
-    adv, ret = gae(r, v, v_next, terminated, done, gamma=g, lam=lam)
+    adv, ret = gae(r, v, v_next, terminated, done, gamma=g, gae_lambda=lam)
     # By hand: deltas
     d3 = 3.0 + 0.9 * 2.0 - 0.4  # 4.4, bootstrapped from V(s_4) = 2.0
     d2 = 0.0 + 0.9 * 0.4 - 0.2  # 0.16
@@ -51,7 +51,7 @@ def test_gae_with_lambda_one_is_monte_carlo_return_minus_value():
     v_next = torch.roll(v, -1, 0)
     terminated = torch.zeros(T, 1, dtype=torch.bool)
     terminated[-1] = True
-    adv, _ = gae(r, v, v_next, terminated, terminated.clone(), gamma=0.95, lam=1.0)
+    adv, _ = gae(r, v, v_next, terminated, terminated.clone(), gamma=0.95, gae_lambda=1.0)
     discounted = [sum(0.95**k * float(r[t + k]) for k in range(T - t)) for t in range(T)]
     torch.testing.assert_close(adv[:, 0], torch.tensor(discounted) - v[:, 0], rtol=1e-5, atol=1e-5)
 
@@ -61,10 +61,10 @@ def test_conjugate_gradient_matches_linalg_solve():
     m = torch.randn(30, 30, generator=gen, dtype=torch.float64)
     a = m @ m.T + 0.5 * torch.eye(30, dtype=torch.float64)
     b = torch.randn(30, generator=gen, dtype=torch.float64)
-    x = conjugate_gradient(lambda v: a @ v, b, iterations=60, tolerance=1e-20)
+    x = conjugate_gradient(lambda v: a @ v, b, cg_iterations=60, tolerance=1e-20)
     torch.testing.assert_close(x, torch.linalg.solve(a, b), rtol=1e-8, atol=1e-8)
     # Ten iterations already give a direction well aligned with the solution.
-    x10 = conjugate_gradient(lambda v: a @ v, b, iterations=10)
+    x10 = conjugate_gradient(lambda v: a @ v, b, cg_iterations=10)
     cos = torch.nn.functional.cosine_similarity(x10, torch.linalg.solve(a, b), dim=0)
     assert cos > 0.9
 
@@ -104,10 +104,10 @@ def test_fisher_vector_product_is_the_kl_hessian(discrete):
     kl = kl_divergence(old, policy(obs)).mean()
     grad_kl = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
     v = torch.randn_like(theta)
-    hv = fisher_vector_product(grad_kl, params, v)
+    hv = fisher_vector_product(grad_kl, params, v, cg_damping=0.0)
     torch.testing.assert_close(hv, hessian @ v, rtol=1e-4, atol=1e-5)
     # Damping adds damping * v, exactly.
-    damped = fisher_vector_product(grad_kl, params, v, damping=0.1)
+    damped = fisher_vector_product(grad_kl, params, v, cg_damping=0.1)
     torch.testing.assert_close(damped, hv + 0.1 * v)
 
 

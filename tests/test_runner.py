@@ -23,6 +23,14 @@ import torch
 from surprise_lib import lifetime, results, runner
 from surprise_lib.cli import ShownStatus, main
 from surprise_lib.config import METHODS, PAPER_SETTINGS
+from surprise_lib.costs import (
+    MEASURED_STEPS_PER_SECOND,
+    REFERENCE_CPU,
+    estimate_seconds,
+    measured_speeds,
+    speed_key,
+    uses_fast_loops,
+)
 from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.runner import RunOptions, execute, run_all
@@ -30,16 +38,11 @@ from surprise_lib.settings import nest
 from surprise_lib.status import SHOWN_STATUSES, status_table
 from surprise_lib.sweeps import (
     ETA_GRID_EXPERIMENTS,
-    MEASURED_STEPS_PER_SECOND,
-    REFERENCE_CPU,
     SWEEPS,
     RunSpec,
     Sweep,
-    estimate_seconds,
     load_sweep,
-    measured_speeds,
-    speed_key,
-    uses_fast_loops,
+    sweep_from_dict,
 )
 from surprise_lib.teaching import TeachingConfig, TeachingLoop, run
 
@@ -579,6 +582,91 @@ def test_measured_speeds_come_from_finished_runs_on_one_cpu(tmp_path: Path, caps
 def test_status_choices_are_the_shown_statuses() -> None:
     """``status --only`` offers exactly the statuses the table can show."""
     assert typing.get_args(ShownStatus) == SHOWN_STATUSES
+
+
+def test_folders_without_a_manifest_are_reported(tmp_path: Path, capsys) -> None:
+    """A run killed before its first manifest (config and lock only) or one whose
+    manifest was deleted shows as unreadable with the reason, and load skips it
+    with one warning that names it."""
+    done = spec(seed=0)
+    assert execute(done, tmp_path).status == "done"
+    killed = tmp_path / "mountaincar-power/ours/tiny/seed1"
+    killed.mkdir(parents=True)
+    (killed / "config.json").write_text(spec(seed=1).config.to_json())
+    (killed / "run.lock").write_text("123\n")
+    assert main(["status", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"mountaincar-power/ours/tiny/seed1 +unreadable", out)
+    assert "no manifest.json (holds config.json, run.lock)" in out
+    assert "1 done, 1 unreadable" in out
+    with pytest.warns(UserWarning, match=r"skipped 1 run folder.*ours/tiny/seed1"):
+        table = results.load(tmp_path)
+    assert set(table.seed) == {0}
+    (tmp_path / done.path / "manifest.json").unlink()
+    with pytest.warns(UserWarning, match="skipped 2 run folder"):
+        with pytest.raises(ResultsError, match="no finished runs"):
+            results.load(tmp_path)
+
+
+def test_results_of_the_first_format_load_under_the_new_names(tmp_path: Path) -> None:
+    """A committed run of format 1, whose settings had their old names
+    (dynamics.batch_size, the value fit's and cloning's epochs), reads as the
+    configuration it was, is recognised as finished by its sweep, and loads."""
+    import shutil
+
+    committed = REPO / "results/mountaincar-power/ours/authors-fit/seed0"
+    manifest = json.loads((committed / "manifest.json").read_text())
+    old = json.loads((committed / "config.json").read_text())
+    assert manifest["format"] == "surprise_lib.run/1" and "batch_size" in old["dynamics"]
+    config = results.read_config(committed)
+    assert config.dynamics.minibatch_size == old["dynamics"]["batch_size"] == 64
+    assert config.teacher.value.passes == old["teacher"]["value"]["epochs"]
+    assert config.student.passes == old["student"]["epochs"]
+    (found,) = [
+        s
+        for s in SWEEPS["model-fidelity"].runs()
+        if s.path == Path(committed.relative_to(REPO / "results"))
+    ]
+    assert runner.inspect(found, committed).kind == "done"
+    copy = tmp_path / found.path
+    shutil.copytree(committed, copy)
+    table = results.load(tmp_path)
+    assert table.run.unique().tolist() == [found.path.as_posix()]
+    assert results.read_manifest(copy)["changes"]["dynamics"]["minibatch_size"] == 64
+
+
+def test_the_eta_grid_as_a_sweep_file_is_the_named_one() -> None:
+    """The committed TOML file, and the same data as JSON, give the named sweep."""
+    import tomllib
+
+    path = REPO / "sweeps" / "eta-grid.toml"
+    assert load_sweep(str(path)) == SWEEPS["eta-grid"]
+    data = tomllib.loads(path.read_text())
+    assert sweep_from_dict(json.loads(json.dumps(data))) == SWEEPS["eta-grid"]
+    assert set(data["variants_by_experiment"]) == set(ETA_GRID_EXPERIMENTS)
+    with pytest.raises(ValueError, match="variants_by_experiment must be a table"):
+        sweep_from_dict({**data, "variants_by_experiment": [1]})
+
+
+def test_a_resumed_run_says_from_which_epoch(tmp_path: Path, monkeypatch, capsys) -> None:
+    s = spec(seed=4)
+    monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
+    epoch = TeachingLoop.epoch
+
+    def stop_after_two(loop):
+        row = epoch(loop)
+        if len(loop.rows) == 2:
+            lifetime._PROCESS.stop.set()
+        return row
+
+    with monkeypatch.context() as m:
+        m.setattr(TeachingLoop, "epoch", stop_after_two)
+        assert execute(s, tmp_path).status == "interrupted"
+    monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
+    capsys.readouterr()
+    outcome = execute(s, tmp_path)
+    assert (outcome.status, outcome.message) == ("done", "resumed from its epoch-2 checkpoint")
+    assert f"resuming {s.path} from its epoch-2 checkpoint" in capsys.readouterr().err
 
 
 def test_every_named_sweep_is_documented() -> None:

@@ -155,10 +155,35 @@ def test_unknown_or_ill_typed_json_field_is_named():
         TeachingConfig.from_dict(data)
 
 
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings of a settings class (and its bases), by field name:
+    the doc lines tyro shows as each flag's help."""
+    import ast
+    import dataclasses
+    import inspect
+    import textwrap
+
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if klass is object or not dataclasses.is_dataclass(klass):
+            continue
+        body = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0].body
+        for node, after in zip(body[:-1], body[1:], strict=True):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr)
+                and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)
+            ):
+                docs[node.target.id] = " ".join(after.value.value.split())
+    return docs
+
+
 def test_every_field_has_a_doc_line():
     import dataclasses
 
-    from surprise_lib.settings import Settings, field_docs
+    from surprise_lib.settings import Settings
 
     def walk(cls):
         docs = field_docs(cls)

@@ -1,0 +1,111 @@
+"""What runs cost: Teacher environment steps per second, and a run's wall time.
+
+``surprise-lib sweep --dry-run`` lists each run's estimated minutes, and the
+runner starts the longest runs first; both read :func:`estimate_seconds`,
+which prefers the speeds of finished runs on the machine at hand
+(:func:`measured_speeds`) to the library's table.
+"""
+
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+
+from surprise_lib.config import TeachingConfig
+from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
+
+__all__ = [
+    "MEASURED_STEPS_PER_SECOND",
+    "REFERENCE_CPU",
+    "estimate_seconds",
+    "measured_speeds",
+    "speed_key",
+    "uses_fast_loops",
+]
+
+# Teacher env steps per second of one run, measured with this library's runner
+# on a 2-core Intel Xeon running two runs at once: the median over the
+# committed results' runs on that machine (``measured_speeds(results_folder,
+# cpu=REFERENCE_CPU)``, rounded to 50). Keyed by (environment, method, whether
+# the fast minibatch loops are on). HalfCheetah's TRPO and PPO never ran on
+# that machine; they get the speed of ours, which overstates their cost (on a
+# slower machine, two runs each, they ran at 1.6 and 1.2 times it). A key with
+# no entry (say fast loops for surprise) takes its method's default-path speed.
+# Only used to estimate a sweep's cost before it runs; ``--dry-run`` prefers the
+# speeds of finished runs on the machine it runs on (:func:`measured_speeds`).
+REFERENCE_CPU = "Intel(R) Xeon(R) Processor"
+MEASURED_STEPS_PER_SECOND = {
+    (MOUNTAINCAR, "ours", False): 1900.0,
+    (MOUNTAINCAR, "surprise", False): 2050.0,
+    (MOUNTAINCAR, "trpo", False): 2650.0,
+    (MOUNTAINCAR, "ppo", False): 1650.0,
+    (CARTPOLE, "ours", False): 2350.0,
+    (CARTPOLE, "surprise", False): 2700.0,
+    (CARTPOLE, "trpo", False): 5250.0,
+    (CARTPOLE, "ppo", False): 3900.0,
+    (HALFCHEETAH, "ours", False): 3550.0,
+    (HALFCHEETAH, "surprise", False): 3550.0,
+    (HALFCHEETAH, "trpo", False): 3550.0,
+    (HALFCHEETAH, "ppo", False): 3550.0,
+    (MOUNTAINCAR, "ours", True): 4400.0,
+    (CARTPOLE, "ours", True): 4100.0,
+}
+
+SpeedKey = tuple[str, str, bool]
+
+
+def uses_fast_loops(config: TeachingConfig) -> bool:
+    """Whether a run takes the fast minibatch loops (value fit, cloning, dynamics fits)."""
+    return config.teacher.value.fast and config.student.fast and config.dynamics.fast
+
+
+def speed_key(config: TeachingConfig) -> SpeedKey:
+    """The (environment, method, fast loops) a run's speed is looked up by."""
+    return config.env_id, config.method, uses_fast_loops(config)
+
+
+def measured_speeds(
+    root: str | Path, *, cpu: str | None = None
+) -> dict[SpeedKey, tuple[float, int]]:
+    """Median Teacher env steps per second of the finished runs under ``root``.
+
+    Keyed like :data:`MEASURED_STEPS_PER_SECOND`; each value is (median speed,
+    number of runs). With ``cpu``, only runs whose manifest names that CPU
+    model count (a speed measured on another machine says little about this
+    one). Folders that cannot be read as a finished run are left out.
+    """
+    from surprise_lib import results
+
+    speeds: dict[SpeedKey, list[float]] = {}
+    root = Path(root)
+    for run_dir in results.run_dirs(root) if root.is_dir() else []:
+        try:
+            manifest = results.read_manifest(run_dir)
+            if manifest["status"] != "done" or (cpu is not None and manifest.get("cpu") != cpu):
+                continue
+            config = results.read_config(run_dir, manifest)
+        except results.ResultsError:
+            continue
+        wall = manifest.get("wall_time_s")
+        if isinstance(wall, int | float) and wall > 0:
+            steps = (manifest.get("epochs_done") or config.epochs) * config.batch_size
+            speeds.setdefault(speed_key(config), []).append(steps / wall)
+    return {k: (statistics.median(v), len(v)) for k, v in sorted(speeds.items())}
+
+
+def estimate_seconds(
+    config: TeachingConfig, speeds: dict[SpeedKey, tuple[float, int]] | None = None
+) -> float:
+    """Estimated single-core wall time of a run: its Teacher steps over a speed.
+
+    The speed is ``speeds[key]`` when given and present (see
+    :func:`measured_speeds`), else :data:`MEASURED_STEPS_PER_SECOND`'s.
+    """
+    key = speed_key(config)
+    if speeds and key in speeds:
+        rate = speeds[key][0]
+    else:
+        rate = MEASURED_STEPS_PER_SECOND.get(key)
+        if rate is None:
+            rate = MEASURED_STEPS_PER_SECOND[(*key[:2], False)]
+    return config.epochs * config.batch_size / rate

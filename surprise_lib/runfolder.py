@@ -1,0 +1,145 @@
+"""The files of one run folder: manifest, history, checkpoint and saved policies.
+
+Layout and formats are those of :mod:`surprise_lib.results`; every file is
+written atomically. :mod:`surprise_lib.runner` decides when to write what.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from surprise_lib import lifetime, results
+from surprise_lib.results import ResultsError, write_atomic
+from surprise_lib.sweeps import RunSpec
+
+CHECKPOINT = "checkpoint.pt"
+
+
+def manifest(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
+    c = spec.config
+    return {
+        "format": results.MANIFEST_FORMAT,
+        "status": status,
+        "experiment": c.experiment,
+        "method": c.method,
+        "seed": c.seed,
+        "variant": spec.variant,
+        "changes": spec.changes,
+        "epochs": c.epochs,
+        "snapshot_epochs": list(spec.snapshots),
+        "config_sha256": results.sha256(c.to_json(indent=1)),
+        **results.environment_info(),
+        "updated": results.now(),
+        "pid": os.getpid(),
+        **extra,
+    }
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    import json
+
+    write_atomic(path, json.dumps(data, indent=1, default=str))
+
+
+def load_checkpoint(run_dir: Path, spec: RunSpec, restart: bool) -> dict[str, Any] | None:
+    import torch
+
+    path = run_dir / CHECKPOINT
+    if not path.exists():
+        return None
+    try:
+        state = torch.load(path, weights_only=True)
+        problem = None
+        if state.get("config_json") != spec.config.to_json():
+            problem = "was written by another configuration"
+        elif state.get("code_fingerprint") != results.code_fingerprint():
+            problem = (
+                f"was written by other code (fingerprint {state.get('code_fingerprint')}, "
+                f"this code {results.code_fingerprint()})"
+            )
+    except Exception as err:  # a torn or foreign file: torch raises many kinds
+        problem = f"cannot be read ({type(err).__name__}: {err})"
+    if problem is None:
+        return state
+    if restart:
+        path.unlink()
+        return None
+    raise ResultsError(f"{path} {problem}; pass restart to discard it and start again")
+
+
+def save_policy(run_dir: Path, name: str, policy) -> str:
+    """Write ``policy``'s state dict to ``policies/<name>.pt``; returns the file name."""
+    import io
+
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(policy.state_dict(), buffer)
+    write_atomic(run_dir / "policies" / f"{name}.pt", buffer.getvalue())
+    return f"{name}.pt"
+
+
+def save_snapshot(run_dir: Path, loop, epoch: int) -> None:
+    save_policy(run_dir, f"teacher_epoch{epoch}", loop.teacher.policy)
+
+
+def save_final_policies(run_dir: Path, loop) -> list[str]:
+    """The trained Teacher's policy and, where there is one, the Student's, kept
+    so that a reader can watch them (:mod:`surprise_lib.render`)."""
+    saved = [save_policy(run_dir, "teacher_final", loop.teacher.policy)]
+    if loop.student is not None:
+        saved.append(save_policy(run_dir, "student_final", loop.student))
+    return saved
+
+
+def checkpoint(run_dir: Path, spec: RunSpec, loop) -> None:
+    import io
+
+    import torch
+
+    buffer = io.BytesIO()
+    state = {
+        "config_json": spec.config.to_json(),
+        "code_fingerprint": results.code_fingerprint(),
+        "loop": loop.state_dict(),
+    }
+    torch.save(state, buffer)
+    write_atomic(run_dir / CHECKPOINT, buffer.getvalue())
+
+
+def write_progress(
+    run_dir: Path, spec: RunSpec, loop, status: str, started: str, **more: Any
+) -> str:
+    """history.csv, then the manifest that vouches for it (with ``more`` in it);
+    returns the CSV text."""
+    text = results.history_csv(loop.history())
+    write_atomic(run_dir / "history.csv", text)
+    rows = loop.rows
+    wall = rows[-1]["wall_time_s"] if rows else 0.0
+    steps = rows[-1]["teacher_env_steps"] + rows[-1].get("student_env_steps", 0) if rows else 0
+    extra = {
+        "epochs_done": len(rows),
+        "started": started,
+        "wall_time_s": wall,
+        "steps_per_second": steps / wall if wall > 0 else None,
+        "history_sha256": results.sha256(text),
+        **more,
+    }
+    if status == "done":
+        extra["ended"] = results.now()
+    write_json(run_dir / "manifest.json", manifest(spec, status, **extra))
+    return text
+
+
+def gathered(run_dir: Path) -> dict[str, bytes]:
+    """Every file of a run folder (its checkpoint too, so that an interrupted
+    run can resume on another machine), by path relative to the folder."""
+    if not run_dir.is_dir():
+        return {}
+    return {
+        p.relative_to(run_dir).as_posix(): p.read_bytes()
+        for p in sorted(run_dir.rglob("*"))
+        if p.is_file() and not p.name.endswith(".tmp") and p.name != lifetime.LOCK
+    }
