@@ -30,11 +30,19 @@ from torch import nn
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy
 
 
-def make_vec_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
+def make_vec_env(
+    env_id: str, num_envs: int, *, batched: bool = True, **kwargs
+) -> gym.vector.VectorEnv:
     """N copies of ``env_id`` with ``SAME_STEP`` autoreset: this library's
-    batched numpy environment where it has one, else gymnasium's SyncVectorEnv."""
+    batched environment where it has one, else gymnasium's SyncVectorEnv.
+
+    ``batched=False`` takes gymnasium's SyncVectorEnv of the single
+    environment even where a batched one exists: the two agree step for step,
+    and the tests compare them."""
+    if not isinstance(batched, bool):
+        raise ValueError(f"batched must be True or False, got {batched!r}")
     spec = gym.spec(env_id)
-    if spec.namespace == "surprise_lib" and spec.vector_entry_point is not None:
+    if batched and spec.namespace == "surprise_lib" and spec.vector_entry_point is not None:
         return gym.make_vec(
             env_id,
             num_envs=num_envs,

@@ -20,9 +20,13 @@ from surprise_lib.envs import (
     HETEROGENEITY,
     MOUNTAINCAR,
     CartPoleSwingUpVectorEnv,
+    SparseHalfCheetahVectorEnv,
     SparseMountainCarVectorEnv,
+    load_vector_state,
+    vector_state,
 )
 from surprise_lib.envs.cartpole_swingup import cartpole_step
+from surprise_lib.rollout import make_vec_env
 
 ALL_IDS = [MOUNTAINCAR, CARTPOLE, HALFCHEETAH]
 
@@ -307,7 +311,7 @@ def test_invalid_parameters_raise_value_error_naming_them(env_id, kwargs, name):
     assert repr(value) in message or "allowed" in message
 
 
-@pytest.mark.parametrize(("env_id", "kwargs", "name"), BAD_PARAMETERS[:8] + BAD_PARAMETERS[10:12])
+@pytest.mark.parametrize(("env_id", "kwargs", "name"), BAD_PARAMETERS)
 def test_invalid_parameters_raise_in_the_batched_envs_too(env_id, kwargs, name):
     with pytest.raises(ValueError, match=name):
         gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
@@ -465,3 +469,180 @@ def test_cartpole_raw_angle_changes_only_what_counts_as_upright():
     assert vector.raw_angle
     with pytest.raises(ValueError, match="raw_angle must be True or False, got 1"):
         gym.make(CARTPOLE, raw_angle=1)
+
+
+# -- batched HalfCheetah -----------------------------------------------------------
+
+
+def cheetah_actions(rng: np.random.Generator, n: int, step: int) -> np.ndarray:
+    """Even copies run a 2.5 Hz sine gait (it carries the cheetah beyond 5 m,
+    where the reward is paid, and sometimes flips it), odd ones act at random."""
+    phases = np.arange(6)
+    gait = np.sin(2 * np.pi * 2.5 * 0.05 * step + phases)
+    rand = rng.uniform(-1, 1, size=(n, 6))
+    return np.where((np.arange(n) % 2 == 0)[:, None], gait, rand).astype(np.float32)
+
+
+def assert_same_info(ours: dict, ref: dict, where: str) -> None:
+    """The same keys, masks, dtypes and values as SyncVectorEnv's info."""
+    assert set(ours) == set(ref), (where, sorted(set(ours) ^ set(ref)))
+    for key, value in ref.items():
+        if key == "final_obs":
+            mask = ref["_final_obs"]
+            np.testing.assert_array_equal(ours[key][mask], np.stack(value[mask]), err_msg=where)
+        elif isinstance(value, dict):
+            assert_same_info(ours[key], value, f"{where}, {key}")
+        else:
+            assert ours[key].dtype == value.dtype, (where, key)
+            np.testing.assert_array_equal(ours[key], value, err_msg=f"{where}, {key}")
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"head_angle_limit": 1.0},  # the paper's Student: torso-limit terminations
+        {},  # no limit: the gait reaches the reward
+        {"forward_only": True},
+        {"frame_skip": 1, "head_angle_limit": 0.6, "reset_noise_scale": 0.3},
+    ],
+)
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_batched_halfcheetah_equals_sync_vector_env(kwargs, mode):
+    """Bit for bit the trajectory of gymnasium's SyncVectorEnv of the single
+    environment: start states, observations, rewards, terminations,
+    truncations and every info entry (final observations included), over
+    several episodes per copy with head-angle terminations and time limits,
+    a reseed mid-run, in both autoreset modes."""
+    n, steps = 4, 500
+    common = {"num_envs": n, "max_episode_steps": 150, **kwargs}
+    ours = gym.make_vec(
+        HALFCHEETAH, vectorization_mode="vector_entry_point", autoreset_mode=mode, **common
+    )
+    ref = gym.make_vec(
+        HALFCHEETAH, vectorization_mode="sync", vector_kwargs={"autoreset_mode": mode}, **common
+    )
+    assert isinstance(ours, SparseHalfCheetahVectorEnv)
+    assert ours.observation_space == ref.observation_space
+    assert ours.action_space == ref.action_space
+    obs, info = ours.reset(seed=42)
+    ref_obs, ref_info = ref.reset(seed=42)
+    np.testing.assert_array_equal(obs, ref_obs)
+    assert_same_info(info, ref_info, "reset")
+    rng = np.random.default_rng(7)
+    events = {"term": 0, "trunc": 0, "reward": 0}
+    for step in range(steps):
+        act = cheetah_actions(rng, n, step)
+        obs, rew, term, trunc, info = ours.step(act)
+        ref_obs, ref_rew, ref_term, ref_trunc, ref_info = ref.step(act)
+        # Equal to 1e-10 is what the issue asks; they are in fact identical.
+        np.testing.assert_array_equal(obs, ref_obs, err_msg=f"step {step}")
+        np.testing.assert_array_equal(rew, ref_rew)
+        np.testing.assert_array_equal(term, ref_term)
+        np.testing.assert_array_equal(trunc, ref_trunc)
+        assert_same_info(info, ref_info, f"step {step}")
+        events["term"] += term.sum()
+        events["trunc"] += trunc.sum()
+        events["reward"] += (rew > 0).sum()
+        if step == 320:
+            obs, info = ours.reset(seed=[5, 6, 7, 8])
+            ref_obs, ref_info = ref.reset(seed=[5, 6, 7, 8])
+            np.testing.assert_array_equal(obs, ref_obs)
+            assert_same_info(info, ref_info, "reseed")
+    assert events["trunc"] > 0, events
+    if "head_angle_limit" in kwargs:
+        assert events["term"] > 0, events
+    else:
+        assert events["term"] == 0
+    if not kwargs:
+        assert events["reward"] > 0, events
+
+
+def test_batched_halfcheetah_knobs_reach_the_physics():
+    env = gym.make_vec(
+        HALFCHEETAH,
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        head_angle_limit=0.7,
+        forward_only=True,
+        frame_skip=2.0,
+        reset_noise_scale=0.2,
+    )
+    assert (env.head_angle_limit, env.forward_only, env.frame_skip) == (0.7, True, 2)
+    assert env.reset_noise_scale == 0.2 and env.dt == pytest.approx(0.02)
+    assert env.max_episode_steps == 500
+
+
+def test_batched_halfcheetah_refuses_bad_input_as_the_single_env_does():
+    """Bad knobs: the single environment's messages. A wrong action shape and
+    NaN or infinite actions: a ValueError from both. No rendering."""
+    for kwargs, message in [
+        ({"forward_only": "yes"}, "forward_only must be True or False, got 'yes'"),
+        ({"frame_skip": 2.5}, "frame_skip must be an integer >= 1, got 2.5"),
+        ({"reset_noise_scale": 0.0}, "reset_noise_scale must be a finite number > 0, got 0.0"),
+        ({"head_angle_limit": -1.0}, "head_angle_limit must be None (no limit) or a finite"),
+    ]:
+        for make in (
+            lambda kw: gym.make(HALFCHEETAH, **kw),
+            lambda kw: gym.make_vec(HALFCHEETAH, 2, vectorization_mode="vector_entry_point", **kw),
+        ):
+            with pytest.raises(ValueError, match=re.escape(message)):
+                make(kwargs)
+    single = gym.make(HALFCHEETAH)
+    single.reset(seed=0)
+    batched = gym.make_vec(HALFCHEETAH, num_envs=3, vectorization_mode="vector_entry_point")
+    with pytest.raises(RuntimeError, match="reset"):
+        batched.step(np.zeros((3, 6), dtype=np.float32))
+    batched.reset(seed=0)
+    with pytest.raises(ValueError, match=r"\(6,\)"):
+        single.step(np.zeros(5, dtype=np.float32))
+    for shape in [(3, 5), (2, 6), (18,)]:
+        with pytest.raises(ValueError, match=re.escape("shape (3, 6) (one row of 6 torques")):
+            batched.step(np.zeros(shape, dtype=np.float32))
+    for bad in (np.nan, np.inf):
+        action = np.zeros(6, dtype=np.float32)
+        action[2] = bad
+        with pytest.raises(ValueError, match="actions must be finite numbers"):
+            single.step(action)
+        with pytest.raises(ValueError, match="actions must be finite numbers"):
+            batched.step(np.stack([np.zeros(6, np.float32), action, action]))
+    with pytest.raises(ValueError, match="render_mode='rgb_array'.*allowed: None"):
+        gym.make_vec(
+            HALFCHEETAH,
+            num_envs=2,
+            vectorization_mode="vector_entry_point",
+            render_mode="rgb_array",
+        )
+    with pytest.raises(ValueError, match="width"):
+        gym.make_vec(HALFCHEETAH, num_envs=2, vectorization_mode="vector_entry_point", width=64)
+
+
+def test_make_vec_env_takes_the_batched_halfcheetah_unless_told_not_to():
+    assert isinstance(make_vec_env(HALFCHEETAH, 2), SparseHalfCheetahVectorEnv)
+    assert isinstance(make_vec_env(HALFCHEETAH, 2, batched=False), gym.vector.SyncVectorEnv)
+    with pytest.raises(ValueError, match="batched must be True or False, got 'no'"):
+        make_vec_env(HALFCHEETAH, 2, batched="no")
+
+
+def _run(envs, actions):
+    return [envs.step(a)[:4] for a in actions]
+
+
+@pytest.mark.parametrize("source", ["batched", "sync"])
+def test_batched_halfcheetah_continues_exactly_from_a_saved_state(source):
+    """vector_state / load_vector_state: the batched env continues bit for bit
+    from its own saved state, and from a SyncVectorEnv's (checkpoints written
+    before HalfCheetah was batched) as that env itself would."""
+    kwargs = {"head_angle_limit": 1.0, "max_episode_steps": 40}
+    first = make_vec_env(HALFCHEETAH, 3, batched=source == "batched", **kwargs)
+    first.reset(seed=1)
+    rng = np.random.default_rng(0)
+    _run(first, [cheetah_actions(rng, 3, t) for t in range(55)])
+    saved = vector_state(first)
+    assert saved["kind"] == source
+    resumed = make_vec_env(HALFCHEETAH, 3, **kwargs)
+    resumed.reset(seed=99)
+    load_vector_state(resumed, saved)
+    actions = [cheetah_actions(rng, 3, t) for t in range(100)]
+    for ours, ref in zip(_run(resumed, actions), _run(first, actions), strict=True):
+        for a, b in zip(ours, ref, strict=True):
+            np.testing.assert_array_equal(a, b)

@@ -6,8 +6,10 @@ Importing this module registers, with gymnasium:
 - ``surprise_lib/CartPoleSwingUp-v0`` (``x_limit``, ``pole_mass``)
 - ``surprise_lib/SparseHalfCheetah-v0`` (``head_angle_limit``, ``forward_only``, ``frame_skip``)
 
-each with 500-step episodes. The two classic-control tasks also have a
-batched numpy implementation registered as their ``vector_entry_point``::
+each with 500-step episodes. Each also has a batched implementation
+registered as its ``vector_entry_point``, equal to gymnasium's
+``SyncVectorEnv`` of the single environment step for step (numpy kernels for
+the two classic-control tasks, one ``MjData`` per copy for HalfCheetah)::
 
     gym.make_vec("surprise_lib/CartPoleSwingUp-v0", num_envs=8,
                  vectorization_mode="vector_entry_point", x_limit=2.4)
@@ -28,7 +30,7 @@ import torch
 from gymnasium.envs.registration import register, registry
 
 from surprise_lib.envs.cartpole_swingup import CartPoleSwingUpEnv, CartPoleSwingUpVectorEnv
-from surprise_lib.envs.half_cheetah import SparseHalfCheetahEnv
+from surprise_lib.envs.half_cheetah import SparseHalfCheetahEnv, SparseHalfCheetahVectorEnv
 from surprise_lib.envs.mountain_car import SparseMountainCarEnv, SparseMountainCarVectorEnv
 
 MOUNTAINCAR = "surprise_lib/SparseMountainCar-v0"
@@ -45,7 +47,10 @@ _ENVS = {
         "surprise_lib.envs.cartpole_swingup:CartPoleSwingUpEnv",
         "surprise_lib.envs.cartpole_swingup:CartPoleSwingUpVectorEnv",
     ),
-    HALFCHEETAH: ("surprise_lib.envs.half_cheetah:SparseHalfCheetahEnv", None),
+    HALFCHEETAH: (
+        "surprise_lib.envs.half_cheetah:SparseHalfCheetahEnv",
+        "surprise_lib.envs.half_cheetah:SparseHalfCheetahVectorEnv",
+    ),
 }
 
 for _env_id, (_entry, _vector_entry) in _ENVS.items():
@@ -107,6 +112,7 @@ __all__ = [
     "CartPoleSwingUpVectorEnv",
     "Heterogeneity",
     "SparseHalfCheetahEnv",
+    "SparseHalfCheetahVectorEnv",
     "SparseMountainCarEnv",
     "SparseMountainCarVectorEnv",
 ]
@@ -114,7 +120,7 @@ __all__ = [
 
 def vector_state(envs: Any) -> dict[str, Any]:
     """The state of a vector env made by :func:`surprise_lib.rollout.make_vec_env`,
-    for checkpoints: a batched classic env saves its arrays and generators; a
+    for checkpoints: a batched env saves its arrays and generators; a
     ``SyncVectorEnv`` of MuJoCo copies saves each copy's positions,
     velocities, simulation time, episode clock and start-state generator."""
     if hasattr(envs, "get_state"):
@@ -137,7 +143,9 @@ def vector_state(envs: Any) -> dict[str, Any]:
 
 
 def load_vector_state(envs: Any, state: dict[str, Any]) -> None:
-    """Restore what :func:`vector_state` saved into an env built the same way."""
+    """Restore what :func:`vector_state` saved into an env built the same way,
+    or a ``SyncVectorEnv``'s HalfCheetah state into the batched HalfCheetah
+    (a checkpoint written before HalfCheetah was batched)."""
     state = _to_numpy(state)
     if state["kind"] == "batched":
         envs.set_state(state["state"])
@@ -146,6 +154,9 @@ def load_vector_state(envs: Any, state: dict[str, Any]) -> None:
         raise ValueError(
             f"saved state holds {len(state['copies'])} copies, this env {envs.num_envs}"
         )
+    if isinstance(envs, SparseHalfCheetahVectorEnv):
+        envs.load_sync_copies(state["copies"], state["autoreset"])
+        return
     for env, saved in zip(envs.envs, state["copies"], strict=True):
         base = env.unwrapped
         base.set_state(saved["qpos"], saved["qvel"])

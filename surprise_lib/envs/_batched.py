@@ -1,4 +1,4 @@
-"""A numpy ``VectorEnv`` that steps N copies of a classic-control task at once.
+"""A numpy ``VectorEnv`` that steps N copies of a task at once.
 
 It behaves like gymnasium's ``SyncVectorEnv`` over N single environments made
 with ``gym.make`` (which adds a ``TimeLimit``): sub-environment ``i`` draws its
@@ -14,8 +14,15 @@ autoreset modes are offered, as ``SyncVectorEnv`` offers them:
 
 The tests check both against ``SyncVectorEnv`` step for step, resets included.
 
-The only work per step is one call of a vectorised physics kernel; Python
+The only work per step is one call of a vectorised physics kernel (for the
+classic tasks; the batched HalfCheetah loops over its MuJoCo copies); Python
 loops run only over the (rare) sub-environments that reset.
+
+A task whose single environment returns an ``info`` dict reports it through
+two optional hooks; the base class lays the values out as ``SyncVectorEnv``
+does, each key ``k`` with its mask ``_k``, and under ``SAME_STEP`` puts the
+finished episodes' step info in ``info["final_info"]`` and their reset info
+at the top level.
 """
 
 from __future__ import annotations
@@ -38,7 +45,14 @@ class BatchedClassicEnv(VectorEnv):
       generator per row, exactly as the single environment's ``reset`` does.
     - ``_advance(actions, rows)``: step the given rows and return their
       ``(rewards, terminated)``.
-    - ``_observe()``: the ``(N, obs_dim)`` float32 observation of all rows.
+    - ``_observe()``: the ``(N, obs_dim)`` observation of all rows.
+
+    and optionally two more, which default to "no info":
+
+    - ``_step_info()``: the info of the last ``_advance``, a dict of ``(N,)``
+      arrays whose entries count at the rows it advanced;
+    - ``_reset_info()``: the reset info, ``(N,)`` arrays whose entries count
+      at the rows just reset.
     """
 
     metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -92,6 +106,27 @@ class BatchedClassicEnv(VectorEnv):
     def _check_actions(self, actions: Any) -> np.ndarray:
         raise NotImplementedError
 
+    def _step_info(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def _reset_info(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def _vector_info(self, *parts: tuple[np.ndarray, dict[str, np.ndarray]]) -> dict[str, Any]:
+        """Merge ``(rows mask, values)`` parts into gymnasium's vector info layout:
+        a key appears only if some row has it, with zeros and a False mask elsewhere."""
+        info: dict[str, Any] = {}
+        for mask, values in parts:
+            if not values or not mask.any():
+                continue
+            for key, value in values.items():
+                if key not in info:
+                    info[key] = np.zeros(self.num_envs, dtype=value.dtype)
+                    info[f"_{key}"] = np.zeros(self.num_envs, dtype=bool)
+                info[key][mask] = value[mask]
+                info[f"_{key}"] |= mask
+        return info
+
     # -- gymnasium API -------------------------------------------------------
     def reset(
         self,
@@ -128,7 +163,7 @@ class BatchedClassicEnv(VectorEnv):
         self._elapsed[rows] = 0
         self._needs_reset[rows] = False
         self._started = True
-        return self._observe(), {}
+        return self._observe(), self._vector_info((mask, self._reset_info()))
 
     def step(
         self, actions: Any
@@ -142,7 +177,7 @@ class BatchedClassicEnv(VectorEnv):
 
         if self.autoreset_mode == AutoresetMode.SAME_STEP:
             return self._step_same(actions, rewards, truncated)
-        resetting = self._needs_reset
+        resetting = self._needs_reset.copy()
         if resetting.any():
             stepping = np.flatnonzero(~resetting)
             rows = np.flatnonzero(resetting)
@@ -156,7 +191,8 @@ class BatchedClassicEnv(VectorEnv):
             if self.max_episode_steps is not None:
                 truncated[stepping] = self._elapsed[stepping] >= self.max_episode_steps
         self._needs_reset = terminated | truncated
-        return self._observe(), rewards, terminated, truncated, {}
+        info = self._vector_info((~resetting, self._step_info()), (resetting, self._reset_info()))
+        return self._observe(), rewards, terminated, truncated, info
 
     def _step_same(self, actions, rewards, truncated):
         """``SAME_STEP`` autoreset: step every row, then reset the finished ones."""
@@ -166,13 +202,20 @@ class BatchedClassicEnv(VectorEnv):
             truncated[:] = self._elapsed >= self.max_episode_steps
         done = terminated | truncated
         obs = self._observe()
+        step_info = self._step_info()
         info: dict[str, Any] = {}
         if done.any():
             rows = np.flatnonzero(done)
             info = {"final_obs": obs.copy(), "_final_obs": done}
+            if step_info:
+                info["final_info"] = self._vector_info((done, step_info))
+                info["_final_info"] = done.copy()
             self._reset_rows(rows, [self._rngs[i] for i in rows])
             self._elapsed[rows] = 0
             obs = self._observe()
+            info.update(self._vector_info((~done, step_info), (done, self._reset_info())))
+        else:
+            info.update(self._vector_info((~done, step_info)))
         return obs, rewards, terminated, truncated, info
 
     # -- saving --------------------------------------------------------------
