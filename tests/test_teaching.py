@@ -3,6 +3,7 @@ configuration errors, and our TRPO against sb3-contrib's on CartPole-v1."""
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 import pytest
@@ -277,3 +278,33 @@ def test_sb3_ppo_history_is_a_per_epoch_table_of_finished_episodes(tmp_path, mon
     for name, (value, message) in refusals.items():
         with pytest.raises(ValueError, match=message):
             sb3_ppo_history(**{name: value})
+
+
+@pytest.mark.parametrize("experiment", ["halfcheetah", "halfcheetah-headangle"])
+def test_halfcheetah_history_is_the_same_on_the_batched_env(experiment, monkeypatch):
+    """A HalfCheetah run's history is bit for bit the same on the batched
+    environment as on gymnasium's SyncVectorEnv of the single environment
+    (the path every committed HalfCheetah run took): 3 epochs of 200 steps
+    per copy, so episodes cross batches and reach the 500-step time limit,
+    and with the head limit the Student's episodes also end early."""
+    import functools
+
+    from surprise_lib import teaching
+    from surprise_lib.envs import SparseHalfCheetahVectorEnv
+
+    cfg = TeachingConfig(experiment=experiment, seed=0, epochs=3, batch_size=2000, kl_samples=1)
+    batched = TeachingLoop(cfg)
+    assert isinstance(batched.teacher_sampler.envs, SparseHalfCheetahVectorEnv)
+    for _ in range(cfg.epochs):
+        batched.epoch()
+    sync_path = functools.partial(teaching.make_vec_env, batched=False)
+    monkeypatch.setattr(teaching, "make_vec_env", sync_path)
+    reference = TeachingLoop(cfg)
+    assert isinstance(reference.student_sampler.envs, gym.vector.SyncVectorEnv)
+    for _ in range(cfg.epochs):
+        reference.epoch()
+    pd.testing.assert_frame_equal(
+        batched.history().drop(columns="wall_time_s"),
+        reference.history().drop(columns="wall_time_s"),
+        check_exact=True,
+    )
