@@ -15,6 +15,12 @@ epoch after a warm-up, and prints milliseconds per epoch for each phase:
 - behaviour cloning and the Student's model fit;
 - whatever is left of the epoch ("other").
 
+The environments are the batched ones ``make_vec_env`` picks (for
+HalfCheetah one ``MjData`` per copy, no gymnasium wrappers); ``--envs sync``
+runs every task on gymnasium's SyncVectorEnv of the single environment
+instead, as HalfCheetah ran before it was batched, so the two shares of
+``env.step`` can be set side by side (the histories are the same either way).
+
 With ``--cost DIR`` it also prints the core-hours of every run of the paper's
 sweeps (fig1 to fig4 and model-fidelity, each distinct run once): the wall time
 recorded in the manifest of each finished run under DIR (which ran on the
@@ -22,12 +28,14 @@ default path), or ``sweeps.estimate_seconds`` for a run not made yet, and the
 same divided by the speed-up measured here for the run's task (the full loop's
 for ``ours``/``surprise``, plain TRPO's or PPO's for the baselines).
 
-Run: ``.venv/bin/python benchmarks/loop_profile.py [--epochs N] [--tasks ...] [--cost results]``.
+Run: ``.venv/bin/python benchmarks/loop_profile.py [--epochs N] [--tasks ...] [--envs sync]
+[--cost results]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -36,7 +44,7 @@ import torch
 
 import surprise_lib  # noqa: F401
 from surprise_lib import agent as agent_module
-from surprise_lib import results, sweeps
+from surprise_lib import results, rollout, sweeps
 from surprise_lib import teaching as teaching_module
 from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
 from surprise_lib.settings import nest
@@ -74,9 +82,15 @@ def timed(table: dict, name: str, fn):
 class Profiled:
     """A TeachingLoop whose phases add their time to ``table`` (seconds)."""
 
-    def __init__(self, experiment: str, method: str, fast: bool) -> None:
+    def __init__(self, experiment: str, method: str, fast: bool, envs: str = "batched") -> None:
         changes = {"experiment": experiment, "method": method, **(FAST if fast else {})}
-        self.loop = TeachingLoop(TeachingConfig.from_dict(nest(changes)))
+        make = teaching_module.make_vec_env
+        if envs == "sync":
+            teaching_module.make_vec_env = functools.partial(rollout.make_vec_env, batched=False)
+        try:
+            self.loop = TeachingLoop(TeachingConfig.from_dict(nest(changes)))
+        finally:
+            teaching_module.make_vec_env = make
         self.table: dict[str, float] = defaultdict(float)
         self.epochs = 0
         loop, table = self.loop, self.table
@@ -128,11 +142,13 @@ class Profiled:
         return out
 
 
-def profile(experiment: str, method: str, epochs: int) -> dict[str, dict[str, float]]:
+def profile(
+    experiment: str, method: str, epochs: int, envs: str = "batched"
+) -> dict[str, dict[str, float]]:
     """Milliseconds per phase for the default and the fast path, alternating epochs."""
     runs = {
-        "default": Profiled(experiment, method, False),
-        "fast": Profiled(experiment, method, True),
+        "default": Profiled(experiment, method, False, envs),
+        "fast": Profiled(experiment, method, True, envs),
     }
     for run in runs.values():  # warm-up
         run.epoch()
@@ -143,9 +159,11 @@ def profile(experiment: str, method: str, epochs: int) -> dict[str, dict[str, fl
     return {name: run.milliseconds() for name, run in runs.items()}
 
 
-def print_profile(task: str, experiment: str, table: dict[str, dict[str, float]]) -> None:
+def print_profile(
+    task: str, experiment: str, table: dict[str, dict[str, float]], envs: str = "batched"
+) -> None:
     default, fast = table["default"], table["fast"]
-    print(f"\n{task} ({experiment}, ours): milliseconds per epoch, one thread")
+    print(f"\n{task} ({experiment}, ours, {envs} envs): milliseconds per epoch, one thread")
     print(f"  {'phase':22s} {'default':>9s} {'share':>6s} {'fast':>9s} {'share':>6s}")
     for name in (*PHASES, "epoch"):
         if default[name] == 0.0 and fast[name] == 0.0:
@@ -203,17 +221,23 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=4, help="timed epochs per path")
     parser.add_argument("--tasks", nargs="+", default=list(EXPERIMENTS), choices=list(EXPERIMENTS))
     parser.add_argument("--cost", type=Path, help="results folder: also print the core-hours")
+    parser.add_argument(
+        "--envs",
+        choices=("batched", "sync"),
+        default="batched",
+        help="the batched environments (default) or gymnasium's SyncVectorEnv",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     speedups: dict[tuple[str, str], float] = {}
     for task in args.tasks:
         experiment = EXPERIMENTS[task]
-        table = profile(experiment, "ours", args.epochs)
-        print_profile(task, experiment, table)
+        table = profile(experiment, "ours", args.epochs, args.envs)
+        print_profile(task, experiment, table, args.envs)
         speedups[task, "ours"] = table["default"]["epoch"] / table["fast"]["epoch"]
         if args.cost:
             for method in ("trpo", "ppo"):
-                t = profile(task, method, args.epochs)
+                t = profile(task, method, args.epochs, args.envs)
                 speedups[task, method] = t["default"]["epoch"] / t["fast"]["epoch"]
                 print(
                     f"  {method} alone on {task}: fast-path speed-up {speedups[task, method]:.2f}x"

@@ -114,11 +114,15 @@ class BatchedClassicEnv(VectorEnv):
 
     def _vector_info(self, *parts: tuple[np.ndarray, dict[str, np.ndarray]]) -> dict[str, Any]:
         """Merge ``(rows mask, values)`` parts into gymnasium's vector info layout:
-        a key appears only if some row has it, with zeros and a False mask elsewhere."""
+        a key appears only if some row has it, with zeros and a False mask elsewhere.
+        The values must be fresh arrays: a part covering every row is used as is."""
         info: dict[str, Any] = {}
+        parts = tuple((mask, values) for mask, values in parts if values and mask.any())
+        if len(parts) == 1 and parts[0][0].all():  # every row, the usual step: no copies
+            for key, value in parts[0][1].items():
+                info[key], info[f"_{key}"] = value, np.ones(self.num_envs, dtype=bool)
+            return info
         for mask, values in parts:
-            if not values or not mask.any():
-                continue
             for key, value in values.items():
                 if key not in info:
                     info[key] = np.zeros(self.num_envs, dtype=value.dtype)

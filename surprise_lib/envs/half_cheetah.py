@@ -252,14 +252,15 @@ class SparseHalfCheetahVectorEnv(BatchedClassicEnv):
 
     def _advance(self, actions, rows):
         model, datas, frame_skip = self.model, self._datas, self.frame_skip
+        q, v, mj_step = self._q, self._v, mujoco.mj_step
         indices = range(self.num_envs) if isinstance(rows, slice) else rows
-        x_before = self._q[rows, 0].copy()
+        x_before = q[rows, 0].copy()
         for action, i in zip(actions, indices, strict=True):
             data = datas[i]
             data.ctrl[:] = action
-            mujoco.mj_step(model, data, nstep=frame_skip)
-            self._q[i] = data.qpos
-            self._v[i] = data.qvel
+            mj_step(model, data, nstep=frame_skip)
+            q[i] = data.qpos
+            v[i] = data.qvel
         # gymnasium then calls mj_rnePostConstraint, which fills only derived
         # force fields that nothing here (nor the next step) reads.
         x = self._q[rows, 0].copy()
