@@ -119,8 +119,9 @@ class BatchedClassicEnv(VectorEnv):
         info: dict[str, Any] = {}
         parts = tuple((mask, values) for mask, values in parts if values and mask.any())
         if len(parts) == 1 and parts[0][0].all():  # every row, the usual step: no copies
+            every = parts[0][0]
             for key, value in parts[0][1].items():
-                info[key], info[f"_{key}"] = value, np.ones(self.num_envs, dtype=bool)
+                info[key], info[f"_{key}"] = value, every.copy()
             return info
         for mask, values in parts:
             for key, value in values.items():

@@ -150,6 +150,9 @@ def _data_field(name: str) -> property:
     return property(get, set)
 
 
+_QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
+
+
 class SparseHalfCheetahVectorEnv(BatchedClassicEnv):
     """N sparse HalfCheetahs in one process, equal to ``SyncVectorEnv`` of the
     single environment step for step (see the module docstring and
@@ -215,16 +218,15 @@ class SparseHalfCheetahVectorEnv(BatchedClassicEnv):
             autoreset_mode,
         )
         self._datas = [mujoco.MjData(model) for _ in range(self.num_envs)]
-        # Copies of every copy's qpos and qvel, refreshed after each change.
-        self._q = np.zeros((self.num_envs, model.nq))
-        self._v = np.zeros((self.num_envs, model.nv))
+        # Every copy's qpos and qvel side by side (read after each change);
+        # the observation is this row without its first entry, the root x.
+        self._qv = np.zeros((self.num_envs, model.nq + model.nv))
+        self._q = self._qv[:, : model.nq]
         self._info: dict[str, np.ndarray] = {}
 
     def _read_state(self, rows) -> None:
         for i in rows:
-            data = self._datas[i]
-            self._q[i] = data.qpos
-            self._v[i] = data.qvel
+            mujoco.mj_getState(self.model, self._datas[i], self._qv[i], _QPOS_QVEL)
 
     def _check_actions(self, actions: Any) -> np.ndarray:
         actions = np.asarray(actions)
@@ -234,7 +236,7 @@ class SparseHalfCheetahVectorEnv(BatchedClassicEnv):
                 f"actions must have shape {shape} (one row of {self.model.nu} torques per copy), "
                 f"got {actions.shape}"
             )
-        if not np.issubdtype(actions.dtype, np.floating):
+        if actions.dtype.kind != "f":
             actions = actions.astype(np.float64)
         _check_finite(actions)
         return actions
@@ -251,28 +253,23 @@ class SparseHalfCheetahVectorEnv(BatchedClassicEnv):
         self._read_state(rows)
 
     def _advance(self, actions, rows):
-        model, datas, frame_skip = self.model, self._datas, self.frame_skip
-        q, v, mj_step = self._q, self._v, mujoco.mj_step
+        model, datas, frame_skip, qv = self.model, self._datas, self.frame_skip, self._qv
+        mj_step, mj_get_state = mujoco.mj_step, mujoco.mj_getState
         indices = range(self.num_envs) if isinstance(rows, slice) else rows
-        x_before = q[rows, 0].copy()
+        x_before = self._q[rows, 0].copy()
         for action, i in zip(actions, indices, strict=True):
             data = datas[i]
             data.ctrl[:] = action
             mj_step(model, data, nstep=frame_skip)
-            q[i] = data.qpos
-            v[i] = data.qvel
+            mj_get_state(model, data, qv[i], _QPOS_QVEL)
         # gymnasium then calls mj_rnePostConstraint, which fills only derived
         # force fields that nothing here (nor the next step) reads.
         x = self._q[rows, 0].copy()
         pitch = self._q[rows, 2].copy()
         x_velocity = (x - x_before) / self.dt
         reward_forward = FORWARD_REWARD_WEIGHT * x_velocity
-        # Summed term by term in the actions' own type, as np.sum does over one row.
-        squares = np.square(actions)
-        ctrl_cost = squares[:, 0].copy()
-        for k in range(1, squares.shape[1]):
-            ctrl_cost += squares[:, k]
-        ctrl_cost = CTRL_COST_WEIGHT * ctrl_cost
+        # In the actions' own type, as gymnasium's np.sum over one action.
+        ctrl_cost = CTRL_COST_WEIGHT * np.square(actions).sum(axis=1)
         values = {
             "x_position": x,
             "x_velocity": x_velocity,
@@ -302,7 +299,7 @@ class SparseHalfCheetahVectorEnv(BatchedClassicEnv):
         return {"x_position": self._q[:, 0].copy()}
 
     def _observe(self) -> np.ndarray:
-        return np.concatenate((self._q[:, 1:], self._v), axis=1)
+        return self._qv[:, 1:].copy()
 
     def load_sync_copies(self, copies: list[dict[str, Any]], autoreset: np.ndarray) -> None:
         """Continue from the state :func:`surprise_lib.envs.vector_state` saved
