@@ -85,3 +85,121 @@ def test_replay_runs_a_saved_teacher_snapshot(tmp_path):
     pd.testing.assert_frame_equal(first, again[0])
     with pytest.raises(ValueError, match="saved snapshots"):
         analysis.replay(tmp_path / spec.path, 1)
+
+
+# --- The verdict table --------------------------------------------------------
+
+
+def _welch_closed_form(x, y):
+    from scipy import stats
+
+    va, vb = x.var(ddof=1) / len(x), y.var(ddof=1) / len(y)
+    se = math.sqrt(va + vb)
+    dof = (va + vb) ** 2 / (va**2 / (len(x) - 1) + vb**2 / (len(y) - 1))
+    return x.mean() - y.mean(), se, dof, stats.t
+
+
+def test_welch_interval_and_tost_match_their_closed_forms():
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(3.0, 1.0, 8), rng.normal(2.0, 3.0, 11)
+    d, se, dof, t = _welch_closed_form(x, y)
+    p, low, high = analysis._welch(x, y)
+    assert p == pytest.approx(2 * t.sf(abs(d) / se, dof), rel=1e-9)
+    assert (low, high) == pytest.approx((d - t.ppf(0.975, dof) * se, d + t.ppf(0.975, dof) * se))
+    for margin in (0.5, 2.0, 6.0):
+        # TOST: the larger p of H0 d <= -margin and H0 d >= +margin.
+        expected = max(t.sf((d + margin) / se, dof), t.sf((margin - d) / se, dof))
+        assert analysis._tost(x, y, margin) == pytest.approx(expected, rel=1e-9)
+
+
+def test_power_and_seeds_match_the_noncentral_t():
+    from scipy import stats
+
+    n_a, n_b, effect = 10, 7, 0.9
+    df, nc = n_a + n_b - 2, effect * math.sqrt(n_a * n_b / (n_a + n_b))
+    crit = stats.t.ppf(0.975, df)
+    expected = stats.nct.sf(crit, df, nc) + stats.nct.cdf(-crit, df, nc)
+    assert analysis._power(effect * 2.0, 2.0, 1.0, n_a, n_b, 0.05, 1) == pytest.approx(expected)
+    # The textbook figure: a standardised effect of 0.5 needs 64 per arm for 80 %.
+    assert analysis._seeds_for(0.8, 0.5, 1.0, 1.0, 0.05, 1) == 64
+    assert analysis._power(1.0, 1.0, 1.0, 2, 2, 0.05, 1) < 0.8  # and fewer fall short
+    # Huge effects: statsmodels returns NaN for a power of 1; we return 1.
+    assert analysis._power(50.0, 1.0, 1.0, 10, 10, 0.05, 1) == 1.0
+    # TOST: a true difference at or beyond the margin is never shown equivalent.
+    assert analysis._seeds_for(0.8, 1.0, 1.0, 1.0, 0.05, 0) == math.inf
+    n = analysis._seeds_for(0.8, 0.0, 1.0, 1.0, 0.05, 0)
+    assert analysis._power(0.0, 1.0, 1.0, n, n, 0.05, 0) >= 0.8
+    assert analysis._power(0.0, 1.0, 1.0, n - 1, n - 1, 0.05, 0) < 0.8
+
+
+def test_decide_covers_every_verdict():
+    decide = analysis.decide
+    assert decide(1, +3.0, 0.01, 0.9, 0.05) == "reproduced"
+    assert decide(-1, -3.0, 0.01, 0.9, 0.05) == "reproduced"
+    assert decide(1, -3.0, 0.01, 0.9, 0.05) == "contradicted"
+    assert decide(1, 0.1, 0.6, 0.01, 0.05) == "equivalent"  # the claimed effect is ruled out
+    assert decide(1, 0.1, 0.6, 0.3, 0.05) == "inconclusive"
+    assert decide(0, 0.1, 0.6, 0.01, 0.05) == "equivalent"
+    assert decide(0, 0.1, 0.01, 0.01, 0.05) == "equivalent"  # a difference inside the margin
+    assert decide(0, 9.0, 0.01, 0.9, 0.05) == "contradicted"
+    assert decide(0, 0.1, 0.6, 0.3, 0.05) == "inconclusive"
+    # A stricter look of a sequential plan turns a 5 % result into no verdict.
+    assert decide(1, 3.0, 0.01, 0.9, 0.001) == "inconclusive"
+    assert set(analysis.VERDICTS) == {"reproduced", "contradicted", "equivalent", "inconclusive"}
+    with pytest.raises(ValueError, match="direction"):
+        decide(2, 1.0, 0.01, 0.9, 0.05)
+    with pytest.raises(ValueError, match="alpha"):
+        decide(1, 1.0, 0.01, 0.9, 1.5)
+
+
+def _runs(task, method, values, column, variant="default"):
+    return pd.DataFrame([
+        {"experiment": task, "method": method, "variant": variant, "seed": seed,
+         "epoch": epoch, column: value}
+        for seed, value in enumerate(values) for epoch in range(3)
+    ])  # fmt: skip
+
+
+def test_claims_judges_synthetic_arms():
+    rng = np.random.default_rng(2)
+    noise = rng.normal(0, 1, 12)
+    table = pd.concat([
+        # C2 Teachers alike on MountainCar: two arms a point apart (margin 10).
+        _runs("mountaincar-power", "ours", 50 + noise, "teacher_return"),
+        _runs("mountaincar-power", "surprise", 51 + noise[::-1], "teacher_return"),
+        # C3: the balancing Teacher's forces larger, as the paper says ...
+        _runs("mountaincar-power", "ours", 0.9 + 0.01 * noise, "teacher_mean_abs_action"),
+        _runs("mountaincar-power", "surprise", 0.5 + 0.01 * noise, "teacher_mean_abs_action"),
+        # ... and C2's Students on the pole-mass pair, worse than the rival's.
+        _runs("cartpole-polemass", "ours", 100 + noise, "student_return"),
+        _runs("cartpole-polemass", "surprise", 300 + noise, "student_return"),
+    ])  # fmt: skip
+    verdicts = analysis.claims("unused", table=table).set_index(["claim", "task"]).verdict
+    assert verdicts[("C2 Teachers alike", "mountaincar-power")] == "equivalent"
+    assert verdicts[("C3 larger forces", "mountaincar-power")] == "reproduced"
+    assert verdicts[("C2 Student gains", "cartpole-polemass")] == "contradicted"
+    # An arm without runs is reported, with its count, and judged inconclusive.
+    assert verdicts[("C4 heavier weight", "halfcheetah-headangle")] == "inconclusive"
+    mountaincar = analysis.claims("unused", claim="C2 Teachers alike", table=table)
+    row = mountaincar.set_index("task").loc["mountaincar-power"]
+    assert (row.n_a, row.n_b, row.test) == (12, 12, "TOST ±10")
+    assert row.difference == pytest.approx(-1.0)
+    assert row.p_value == row.p_tost
+
+
+def test_claims_names_a_bad_folder_or_claim(tmp_path):
+    with pytest.raises(ValueError, match="no such results folder"):
+        analysis.claims(tmp_path / "nowhere")
+    with pytest.raises(ValueError, match="unknown claim 'C9'.*C1 pair = surprise"):
+        analysis.claims(tmp_path, claim="C9")
+
+
+def test_every_claim_is_well_formed():
+    from surprise_lib.envs import EXPERIMENTS
+
+    for c in analysis.CLAIMS:
+        assert c.task in EXPERIMENTS, c
+        assert c.direction in (-1, 0, 1) and c.margin.value > 0 and c.margin.reason, c
+        assert c.claim[:2] in {"C1", "C2", "C3", "C4"} and c.who in {"teacher", "student"}, c
+    keys = [(c.claim, c.task, c.who, c.arm_a, c.arm_b) for c in analysis.CLAIMS]
+    assert len(keys) == len(set(keys))
