@@ -24,12 +24,14 @@ import pandas as pd
 
 __all__ = [
     "CLAIMS",
+    "FIGURES",
     "MARGINS",
     "VERDICTS",
     "Claim",
     "Comparison",
     "Margin",
     "claims",
+    "code_versions",
     "compare",
     "decide",
     "per_seed",
@@ -236,9 +238,26 @@ class Claim:
     figure: str
     paper: str
 
+    @property
+    def section(self) -> str:
+        """The heading anchor of the chapter section that tests the claim."""
+        return SECTIONS[self.claim]
+
     def arm(self, which: str) -> tuple[str, str]:
         method, _, variant = getattr(self, f"arm_{which}").partition("/")
         return method, variant or "default"
+
+
+#: Where each claim is tested: the anchor of its section in its chapter.
+SECTIONS = {
+    "C1 pair = surprise": "the-teacher-student-pair-against-surprise-maximisation",
+    "C1 baselines fail": "learners-without-a-drive-to-explore",
+    "C2 Students alike": "testing-c2",
+    "C2 Student gains": "testing-c2",
+    "C2 Teachers alike": "testing-c2",
+    "C3 larger forces": "testing-c3",
+    "C4 heavier weight": "figure-4-a-heavier-student-weight-on-halfcheetah",
+}
 
 
 def _c1() -> list[Claim]:
@@ -412,7 +431,8 @@ def claims(
     difference and spread: TTestIndPower for the two-sided test, a lower
     bound for TOST), ``seeds_for_80`` (seeds per arm for ``power`` at the
     observed difference and spread; inf when no number of seeds can show
-    sameness), ``chapter``, ``figure``, ``statistic`` and ``paper`` (the
+    sameness), ``chapter``, ``section`` (its heading anchor), ``figure``,
+    ``statistic`` and ``paper`` (the
     claim in words). ``claim`` keeps the rows whose label starts with it
     ("C2", "C2 Teachers alike"); ``table`` reuses a table from
     :func:`surprise_lib.results.load` of the same folder.
@@ -442,14 +462,73 @@ def claims(
                "arm_b": c.arm_b, **_judge(c, x, y, alpha, power)}  # fmt: skip
         row["test"] = f"TOST ±{m:g}" if c.direction == 0 else "Welch t"
         row["expected"] = {1: "a > b", -1: "a < b", 0: f"|a - b| < {m:g}"}[c.direction]
-        row.update(margin=m, chapter=c.chapter, figure=c.figure, statistic=c.statistic,
-                   paper=c.paper)  # fmt: skip
+        row.update(margin=m, chapter=c.chapter, section=c.section, figure=c.figure,
+                   statistic=c.statistic, paper=c.paper)  # fmt: skip
         rows.append(row)
     order = ["claim", "task", "who", "arm_a", "arm_b", "n_a", "n_b", "mean_a", "sd_a",
              "mean_b", "sd_b", "difference", "ci_low", "ci_high", "p_value", "test", "verdict",
              "expected", "margin", "p_welch", "p_tost", "power", "seeds_for_80", "chapter",
-             "figure", "statistic", "paper"]  # fmt: skip
+             "section", "figure", "statistic", "paper"]  # fmt: skip
     return pd.DataFrame(rows)[order]
+
+
+#: The runs each of the paper's figures is drawn from: (experiment, variant).
+FIGURES = {
+    "Fig. 1": (("mountaincar", "default"), ("cartpole", "default"), ("halfcheetah", "default")),
+    "Fig. 2": tuple(
+        (pair, "default")
+        for pair in (
+            "mountaincar-power",
+            "cartpole-xlimit",
+            "cartpole-polemass",
+            "halfcheetah-headangle",
+        )
+    ),  # fmt: skip
+    "Fig. 3": (("mountaincar-power", "default"),),
+    "Fig. 4": (
+        ("halfcheetah-headangle", "default"),
+        ("halfcheetah-headangle", "eta0_student=0.005"),
+    ),
+}
+
+
+def code_versions(results_dir: str | Path, *, per: str = "experiment") -> pd.DataFrame:
+    """Which code versions and CPUs made each figure's runs, from the manifests.
+
+    One row per figure and experiment (``per="experiment"``) or per figure
+    (``per="figure"``): ``runs``, ``commits`` (distinct git commits),
+    ``fingerprints`` (distinct fingerprints of the library's source), ``cpus``
+    (distinct CPU models), and each commit (12 characters) with its number of
+    runs, in the order of the runs' start.
+    """
+    from surprise_lib import checks, results
+
+    checks.one_of("per", per, ("experiment", "figure"))
+    root = Path(results_dir)
+    if not root.is_dir():
+        raise ValueError(f"{root}: no such results folder")
+    manifests = [results.read_manifest(d) for d in results.run_dirs(root)]
+    done = pd.DataFrame([m for m in manifests if m["status"] == "done"])
+    groups = []
+    for figure, members in FIGURES.items():
+        parts = [(experiment, variant, done[(done.experiment == experiment)
+                                            & (done.variant == variant)])
+                 for experiment, variant in members]  # fmt: skip
+        if per == "figure":
+            parts = [("all", "", pd.concat([runs for _, _, runs in parts]))]
+        groups += [(figure, *part) for part in parts]
+    rows = []
+    for figure, experiment, variant, runs in groups:
+        runs = runs.sort_values("started")
+        counts = runs.git_commit.str[:12].value_counts(sort=False)
+        rows.append({
+            "figure": figure, "experiment": experiment, "variant": variant,
+            "runs": len(runs), "commits": runs.git_commit.nunique(),
+            "fingerprints": runs.code_fingerprint.nunique(), "cpus": runs.cpu.nunique(),
+            "commit (runs)": ", ".join(f"{c} ({n})" for c, n in counts.items()),
+        })  # fmt: skip
+    table = pd.DataFrame(rows)
+    return table.drop(columns=["experiment", "variant"]) if per == "figure" else table
 
 
 def replay(

@@ -203,3 +203,15 @@ def test_every_claim_is_well_formed():
         assert c.claim[:2] in {"C1", "C2", "C3", "C4"} and c.who in {"teacher", "student"}, c
     keys = [(c.claim, c.task, c.who, c.arm_a, c.arm_b) for c in analysis.CLAIMS]
     assert len(keys) == len(set(keys))
+
+
+def test_code_versions_counts_commits_per_figure(tmp_path):
+    cfg = TeachingConfig(experiment="mountaincar-power", epochs=1, batch_size=200)
+    assert execute(RunSpec(cfg, "default"), tmp_path).status == "done"
+    versions = analysis.code_versions(tmp_path, per="figure").set_index("figure")
+    assert versions.loc["Fig. 3", "runs"] == 1 and versions.loc["Fig. 3", "commits"] == 1
+    assert versions.loc["Fig. 1", "runs"] == 0
+    with pytest.raises(ValueError, match="per must be one of"):
+        analysis.code_versions(tmp_path, per="chapter")
+    with pytest.raises(ValueError, match="no such results folder"):
+        analysis.code_versions(tmp_path / "nowhere")
