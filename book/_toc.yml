@@ -3,6 +3,9 @@
 format: jb-book
 root: book/intro
 parts:
+  - caption: Results first
+    chapters:
+      - file: notebooks/00_reproduction_report
   - caption: Chapters
     numbered: true
     chapters:

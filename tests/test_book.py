@@ -29,6 +29,7 @@ HEADINGS = {
     "book/fidelity": "Fidelity notes",
     "book/reproducing": "Reproducing every figure",
     "book/references": "References",
+    "notebooks/00_reproduction_report": "Reproduction report",
     "notebooks/01_sparse_rewards": "Sparse reward",
     "notebooks/02_dynamics": "Learning the dynamics",
     "notebooks/03_surprise": "Surprise",
