@@ -34,9 +34,11 @@ __all__ = [
     "code_versions",
     "compare",
     "decide",
+    "describe",
     "per_seed",
     "replay",
     "success_rate",
+    "verdict_table",
     "wilson_interval",
 ]
 
@@ -269,6 +271,11 @@ def _c1() -> list[Claim]:
             MARGINS[margin], "08_identical_agents", "Fig. 1",
             "with identical agents the balancing Teacher learns as well as surprise maximisation",
         ))  # fmt: skip
+        rows.append(Claim(
+            "C1 pair = surprise", task, "student", "ours", "surprise", "student_return", 0,
+            MARGINS[margin], "08_identical_agents", "Fig. 1",
+            "and so does its Student, against the surprise maximiser's Student",
+        ))  # fmt: skip
     for task, margin in tasks.items():
         for a in ("ours", "surprise"):
             for b in ("trpo", "ppo"):
@@ -470,6 +477,49 @@ def claims(
              "expected", "margin", "p_welch", "p_tost", "power", "seeds_for_80", "chapter",
              "section", "figure", "statistic", "paper"]  # fmt: skip
     return pd.DataFrame(rows)[order]
+
+
+def _p(p: float) -> str:
+    return "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
+def _num(x: float) -> str:
+    return f"{x:+.3g}" if abs(x) < 1 else f"{x:+.1f}"
+
+
+def verdict_table(rows: pd.DataFrame) -> pd.DataFrame:
+    """The rows of :func:`claims` as a chapter shows them: one line per
+    comparison, means ± standard deviations, the difference with its
+    interval, both p-values, the deciding test and the verdict."""
+
+    def spread(mean: pd.Series, sd: pd.Series) -> list[str]:
+        return [f"{m:.3g} ± {s:.2g}" if abs(m) < 1 else f"{m:.1f} ± {s:.1f}"
+                for m, s in zip(mean, sd, strict=True)]  # fmt: skip
+
+    return pd.DataFrame({
+        "claim": rows.claim, "task": rows.task, "who": rows.who,
+        "a vs b": rows.arm_a + " vs " + rows.arm_b,
+        "seeds": rows.n_a.astype(str) + " / " + rows.n_b.astype(str),
+        "a": spread(rows.mean_a, rows.sd_a), "b": spread(rows.mean_b, rows.sd_b),
+        "difference [95 % CI]": [f"{_num(d)} [{_num(lo)}, {_num(hi)}]" for d, lo, hi
+                                 in zip(rows.difference, rows.ci_low, rows.ci_high, strict=True)],
+        "p (Welch)": rows.p_welch.map(_p), "p (TOST)": rows.p_tost.map(_p),
+        "test": rows.test, "verdict": rows.verdict,
+    }).set_index(["claim", "task", "who"])  # fmt: skip
+
+
+def describe(rows: pd.DataFrame) -> str:
+    """The rows of :func:`claims` in words, one line each, for a chapter to print."""
+
+    def p_is(p: float) -> str:
+        return _p(p) if p < 0.001 else f"= {_p(p)}"
+
+    return "\n".join(
+        f"{r.claim}, {r.task}, {r.who} ({r.arm_a} vs {r.arm_b}, {r.n_a} and {r.n_b} seeds): "
+        f"{r.verdict}; difference {_num(r.difference)} [{_num(r.ci_low)}, {_num(r.ci_high)}], "
+        f"Welch p {p_is(r.p_welch)}, TOST p {p_is(r.p_tost)} at ±{r.margin:g}"
+        for r in rows.itertuples()
+    )
 
 
 #: The runs each of the paper's figures is drawn from: (experiment, variant).
