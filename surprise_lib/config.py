@@ -28,7 +28,13 @@ Method = Literal["ours", "surprise", "trpo", "ppo"]
 
 
 class PaperSettings(NamedTuple):
-    """The paper's per-task values (DESIGN §5)."""
+    """The per-task values of the paper's experiments (DESIGN §5).
+
+    The paper states none of them except, for HalfCheetah, eta0_T = eta0_S =
+    0.001 (its Fig. 4, which adds eta0_S = 0.005); batch sizes, epochs, the
+    other weights and the model widths are those of the authors' configuration
+    files.
+    """
 
     batch_size: int
     epochs: int
@@ -65,8 +71,9 @@ def _probe_env(env_id: str, kwargs: tuple[tuple[str, Any], ...]) -> spaces.Space
 
 @dataclass(frozen=True)
 class TeachingConfig(Settings):
-    """Every setting of one run. Fields left at ``None`` take the paper's value
-    for the chosen experiment when the config is created (marked "derived")."""
+    """Every setting of one run. Fields left at ``None`` take the value of the
+    paper's experiment (:data:`PAPER_SETTINGS`: the authors' code where the paper
+    is silent) when the config is created (marked "derived")."""
 
     experiment: Experiment = setting("mountaincar-power", _experiment)
     """mountaincar, cartpole, halfcheetah (identical agents) or a HETEROGENEITY name"""
@@ -81,9 +88,9 @@ class TeachingConfig(Settings):
     num_envs: int | None = setting(None, checks.integer)
     """environment copies stepped together; derived: batch_size / 500 (whole episodes)"""
     eta0_teacher: float | None = setting(None, checks.non_negative)
-    """eta0_T, weight of the Teacher's surprise; derived from the paper (0 for trpo, ppo)"""
+    """eta0_T, weight of the Teacher's surprise; derived from PAPER_SETTINGS (0 for trpo, ppo)"""
     eta0_student: float | None = setting(None, checks.non_negative)
-    """eta0_S, weight of the Student's surprise; derived from the paper (0 unless ours)"""
+    """eta0_S, weight of the Student's surprise; derived from PAPER_SETTINGS (0 unless ours)"""
     eta_uses_abs: bool = False
     """scale eta by the mean |r_e| (authors' code) instead of the mean r_e (paper)"""
     kl_samples: int | None = setting(None, checks.integer)

@@ -21,9 +21,12 @@ listed on the Fidelity notes page:
   the model as buffers), the change ``s' - s`` as target, and bounds of
   [-10, 0.5] in standardised units, which lets the model become confident.
 
-Both are fitted on the paper's schedule (10 Adam steps on minibatches of 256,
-one optimiser kept); :data:`AUTHORS_CODE_FIT` is the authors' regressor on
-their code's schedule (30 steps of 64, a new optimiser for every fit).
+Both are fitted on the schedule of the authors' configuration files (10 Adam
+steps on minibatches of 256; the paper states no schedule), but with one
+optimiser kept across fits where the authors' regressor makes a new Adam on
+every call. :data:`AUTHORS_CODE_FIT` is the authors' regressor on the schedule
+of an earlier revision of their code (30 steps of 64, a new optimiser for
+every fit).
 
 ``model(obs, act)`` returns a ``torch.distributions`` distribution in the
 original observation units; ``model.fit(obs, act, next_obs)`` stores the
@@ -125,11 +128,11 @@ class DynamicsSettings(Settings):
     log_var_bounds: tuple[float, float] = setting((-2.0, 2.0), checks.bounds)
     """soft bounds of the log-variance, in the units the network predicts; authors (-2, 2)"""
     lr: float = setting(1e-4, checks.non_negative)
-    """Adam learning rate (0 freezes the weights); the paper's 1e-4 (typical 1e-4 to 1e-3)"""
+    """Adam learning rate (0 freezes the weights); the authors' 1e-4 (typical 1e-4 to 1e-3)"""
     steps_per_fit: int = setting(10, checks.non_negative_integer)
-    """Adam steps per fit; the paper's 10 (the authors' code 30)"""
+    """Adam steps per fit; 10, the authors' config files (an earlier code revision: 30)"""
     batch_size: int = setting(256, checks.integer)
-    """transitions per Adam step, drawn with replacement from the replay; 256"""
+    """transitions per Adam step, drawn with replacement from the replay; 256 (authors' config)"""
     replay_capacity: int = setting(100_000, checks.integer)
     """the replay keeps this many most recent transitions; 100,000"""
     fresh_optimizer: bool = False
@@ -142,8 +145,11 @@ class DynamicsSettings(Settings):
 AUTHORS_MODEL = DynamicsSettings()
 #: The book's sharper model: standardised, change of state, bounds [-10, 0.5].
 BOOK_MODEL = DynamicsSettings(predict_delta=True, standardise=True, log_var_bounds=(-10.0, 0.5))
-#: The authors' model fitted on their code's schedule instead of the paper's:
-#: 30 Adam steps on minibatches of 64, a new optimiser for every fit.
+#: The authors' model fitted on the schedule of an earlier revision of their
+#: code (its ``fit`` took 30 steps by default, on its replay's default minibatch
+#: of 64, with a new Adam every call) instead of the default's 10 x 256 with one
+#: Adam kept. Their current code takes 10 x 256 from its config files, with a
+#: new Adam every call.
 AUTHORS_CODE_FIT = DynamicsSettings(steps_per_fit=30, batch_size=64, fresh_optimizer=True)
 
 

@@ -6,7 +6,7 @@ code that reads it (``TRPOSettings`` in :mod:`surprise_lib.trpo`,
 written once, with its default, its check and its doc line::
 
     max_kl: float = setting(0.01, checks.positive)
-    \"\"\"trust-region radius on the mean KL; the paper's 0.01 (typical 0.001-0.05)\"\"\"
+    \"\"\"trust-region radius on the mean KL; the authors' 0.01 (typical 0.001-0.05)\"\"\"
 
 The doc line is the attribute docstring under the field: the command line
 (generated with tyro) shows it as the flag's help, and :func:`field_docs`

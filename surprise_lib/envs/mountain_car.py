@@ -7,8 +7,9 @@ episode then ends) and 0 everywhere else: there is no action cost, so a random
 policy gets no signal at all until it happens to reach the flag.
 
 The ``power`` knob scales the engine: velocity grows by ``force * power`` per
-step. The paper's Teacher has gymnasium's 0.0015 and its Student 2/3 of it,
-0.001 (see the Fidelity notes for the paper's misprinted values).
+step. In the authors' code the Teacher has gymnasium's 0.0015 and the Student
+2/3 of it, 0.001, which we follow (see the Fidelity notes for the paper's
+misprinted values).
 
 Physics. The step reproduces gymnasium's ``MountainCarContinuous-v0`` exactly,
 bit for bit, including its number types: gymnasium stores the state in float32
