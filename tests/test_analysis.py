@@ -215,3 +215,21 @@ def test_code_versions_counts_commits_per_figure(tmp_path):
         analysis.code_versions(tmp_path, per="chapter")
     with pytest.raises(ValueError, match="no such results folder"):
         analysis.code_versions(tmp_path / "nowhere")
+
+
+def test_verdict_table_and_describe_show_the_claims_rows():
+    noise = np.random.default_rng(3).normal(0, 1, 6)
+    table = pd.concat([
+        _runs("mountaincar-power", "ours", 0.9 + 0.01 * noise, "teacher_mean_abs_action"),
+        _runs("mountaincar-power", "surprise", 0.5 + 0.01 * noise, "teacher_mean_abs_action"),
+    ])  # fmt: skip
+    rows = analysis.claims("unused", claim="C3", table=table)
+    shown = analysis.verdict_table(rows)
+    assert (
+        shown.loc[("C3 larger forces", "mountaincar-power", "teacher"), "verdict"] == "reproduced"
+    )
+    assert shown.iloc[0]["seeds"] == "6 / 6" and shown.iloc[0]["p (Welch)"] == "< 0.001"
+    words = analysis.describe(rows)
+    assert (
+        words.startswith("C3 larger forces, mountaincar-power, teacher") and "reproduced" in words
+    )
