@@ -27,7 +27,7 @@ book: $(STAMP) assets
 
 test: $(STAMP) assets
 	rm -rf $(TEST_SRC) && mkdir -p $(TEST_SRC)
-	cp -r _config.yml book notebooks results $(TEST_SRC)/
+	cp -r _config.yml book notebooks results plans $(TEST_SRC)/
 	rm -rf $(TEST_SRC)/book/_build
 	MUJOCO_GL=egl BOOK_SRC=$(TEST_SRC) $(PY) -m pytest $(TEST_SRC)/notebooks tests \
 		--nbmake --overwrite $(PYTEST_ARGS)

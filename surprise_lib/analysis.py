@@ -15,12 +15,27 @@ Teacher-policy snapshot again, for pictures of what the Teacher demonstrated.
 from __future__ import annotations
 
 import math
-import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from surprise_lib import seeding, sequential
+from surprise_lib.report import FIGURES, code_versions, describe, verdict_table
+from surprise_lib.sequential import Plan
+from surprise_lib.stats import (
+    VERDICTS,
+    Comparison,
+    compare,
+    decide,
+    per_seed,
+    success_rate,
+    tost,
+    welch,
+    wilson_interval,
+)
 
 __all__ = [
     "CLAIMS",
@@ -41,158 +56,6 @@ __all__ = [
     "verdict_table",
     "wilson_interval",
 ]
-
-KEYS = ["experiment", "method", "variant", "seed"]
-
-
-def per_seed(table: pd.DataFrame, column: str, last: int = 20) -> pd.Series:
-    """Mean of ``column`` over each run's last ``last`` epochs, indexed by
-    experiment, method, variant and seed (epochs with NaN are skipped)."""
-    if column not in table:
-        raise ValueError(f"no column {column!r}; the table has {', '.join(table.columns)}")
-    final = table.groupby(KEYS)["epoch"].transform("max")
-    tail = table[table.epoch > final - last]
-    return tail.groupby(KEYS)[column].mean()
-
-
-def wilson_interval(successes: int, n: int, alpha: float = 0.05) -> tuple[float, float]:
-    """Wilson score interval of a proportion (95 % by default), from statsmodels."""
-    from statsmodels.stats.proportion import proportion_confint
-
-    if n == 0:
-        return float("nan"), float("nan")
-    low, high = proportion_confint(successes, n, alpha=alpha, method="wilson")
-    return max(0.0, float(low)), min(1.0, float(high))
-
-
-def success_rate(values: pd.Series, threshold: float = 0.0) -> dict[str, float]:
-    """Share of seeds whose value exceeds ``threshold`` (e.g. a mean return over
-    the last 20 epochs above 0: the goal was earned), with its Wilson interval."""
-    values = values.dropna()
-    k, n = int((values > threshold).sum()), len(values)
-    low, high = wilson_interval(k, n)
-    return {"successes": k, "seeds": n, "rate": k / n if n else float("nan"),
-            "low": low, "high": high}  # fmt: skip
-
-
-#: The words a verdict can take. For a claim of a difference in a stated
-#: direction ("a > b"): ``reproduced`` when Welch's test finds the difference
-#: at the level alpha with the claimed sign; ``contradicted`` when it finds it
-#: with the opposite sign; ``equivalent`` when it finds none and the TOST
-#: equivalence test shows the difference inside the claim's margin (an effect
-#: as large as the margin is ruled out, which goes against the claim);
-#: ``inconclusive`` when none of these holds. For a claim of sameness ("a = b"): ``equivalent``
-#: when TOST shows the difference inside the margin (the claim holds);
-#: ``contradicted`` when Welch's test finds a difference and TOST does not
-#: place it inside the margin; ``inconclusive`` otherwise. "No difference
-#: found" is never read as "the same".
-VERDICTS = ("reproduced", "contradicted", "equivalent", "inconclusive")
-
-
-def decide(
-    direction: int, difference: float, p_difference: float, p_equivalence: float, alpha: float
-) -> str:
-    """The verdict of one comparison, from its two tests at the level ``alpha``.
-
-    ``direction`` is the claimed sign of ``difference`` (arm a minus arm b):
-    +1 or -1 for a claimed difference, 0 for a claimed sameness.
-    ``p_difference`` is the two-sided p-value of the test of no difference,
-    ``p_equivalence`` that of the equivalence test (NaN when there is none).
-    ``alpha`` is the level of this look: 0.05 for a fixed-sample test, or the
-    boundary of a group-sequential plan at one interim look. See
-    :data:`VERDICTS` for the rules.
-    """
-    if direction not in (-1, 0, 1):
-        raise ValueError(f"direction must be -1, 0 or +1, got {direction!r}")
-    if not 0 < alpha < 1:
-        raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
-    if direction == 0:
-        if p_equivalence < alpha:
-            return "equivalent"
-        return "contradicted" if p_difference < alpha else "inconclusive"
-    if p_difference < alpha:
-        return "reproduced" if np.sign(difference) == direction else "contradicted"
-    return "equivalent" if p_equivalence < alpha else "inconclusive"
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """Arm a against arm b on one statistic per seed."""
-
-    mean_a: float
-    std_a: float
-    n_a: int
-    mean_b: float
-    std_b: float
-    n_b: int
-    difference: float
-    low: float
-    high: float
-    p_value: float
-
-    def verdict(self, expect_positive: bool, alpha: float = 0.05) -> str:
-        """ "reproduced" when the difference has the expected sign and is
-        significant, "contradicted" when significant the other way, else
-        "inconclusive" (:func:`decide` without an equivalence test)."""
-        return decide(1 if expect_positive else -1, self.difference, self.p_value, math.nan, alpha)
-
-
-def _arms(a: pd.Series, b: pd.Series) -> tuple[np.ndarray, np.ndarray]:
-    x, y = np.asarray(a.dropna(), float), np.asarray(b.dropna(), float)
-    if len(x) < 2 or len(y) < 2:
-        raise ValueError(f"each arm needs at least 2 seeds, got {len(x)} and {len(y)}")
-    return x, y
-
-
-def _welch(x: np.ndarray, y: np.ndarray, alpha: float = 0.05) -> tuple[float, float, float]:
-    """Welch's two-sided p-value and (1 - alpha) interval of mean(x) - mean(y)."""
-    from statsmodels.stats.weightstats import CompareMeans, DescrStatsW
-
-    d = float(x.mean() - y.mean())
-    if x.var() == 0 and y.var() == 0:  # no spread: the test is undefined
-        return (1.0 if d == 0 else 0.0), d, d
-    means = CompareMeans(DescrStatsW(x), DescrStatsW(y))
-    _, p, _ = means.ttest_ind(usevar="unequal")
-    low, high = means.tconfint_diff(alpha=alpha, usevar="unequal")
-    return float(p), float(low), float(high)
-
-
-def _tost(x: np.ndarray, y: np.ndarray, margin: float) -> float:
-    """p-value of TOST (two one-sided Welch tests) for |mean(x) - mean(y)| < margin."""
-    from statsmodels.stats.weightstats import ttost_ind
-
-    if x.var() == 0 and y.var() == 0:
-        return 0.0 if abs(x.mean() - y.mean()) < margin else 1.0
-    p, _, _ = ttost_ind(x, y, -margin, margin, usevar="unequal")
-    return float(p)
-
-
-def compare(a: pd.Series, b: pd.Series, *, resamples: int = 10_000, seed: int = 0) -> Comparison:
-    """Welch's t-test of mean(a) = mean(b) (statsmodels) and a percentile-
-    bootstrap 95 % interval of mean(a) - mean(b), each arm resampled on its
-    own (``scipy.stats.bootstrap``)."""
-    from scipy import stats
-
-    x, y = _arms(a, b)
-    p, _, _ = _welch(x, y)
-    with warnings.catch_warnings():
-        # An arm without spread (every seed at the goal) is common; scipy then
-        # warns that the bootstrap distribution is degenerate.
-        warnings.simplefilter("ignore", RuntimeWarning)
-        warnings.simplefilter("ignore", getattr(stats, "DegenerateDataWarning", RuntimeWarning))
-        boot = stats.bootstrap(
-            (x, y), lambda u, v, axis: u.mean(axis) - v.mean(axis), n_resamples=resamples,
-            paired=False, vectorized=True, method="percentile", rng=np.random.default_rng(seed),
-        )  # fmt: skip
-    low, high = boot.confidence_interval
-    return Comparison(
-        float(x.mean()), float(x.std(ddof=1)), len(x),
-        float(y.mean()), float(y.std(ddof=1)), len(y),
-        float(x.mean() - y.mean()), float(low), float(high), p,
-    )  # fmt: skip
-
-
-# --- The claims -----------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -396,8 +259,8 @@ def _judge(claim: Claim, x: np.ndarray, y: np.ndarray, alpha: float, target: flo
                                      "ci_high", "p_value", "p_welch", "p_tost", "power",
                                      "seeds_for_80")})  # fmt: skip
         return {**row, "verdict": "inconclusive"}
-    p_welch, low, high = _welch(x, y, alpha)
-    p_tost = _tost(x, y, claim.margin.value)
+    p_welch, low, high = welch(x, y, alpha)
+    p_tost = tost(x, y, claim.margin.value)
     difference = float(x.mean() - y.mean())
     spread = math.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2)
     m = claim.margin.value
@@ -422,9 +285,18 @@ def claims(
     last: int = 20,
     power: float = 0.8,
     table: pd.DataFrame | None = None,
+    plans: Iterable[Plan] | None = None,
 ) -> pd.DataFrame:
-    """The verdict table: one row per comparison of :data:`CLAIMS`, judged
+    r"""The verdict table: one row per comparison of :data:`CLAIMS`, judged
     over the runs in ``results_dir``.
+
+    A comparison that a pre-registered plan follows (``plans``: the
+    :class:`~surprise_lib.sequential.Plan`\ s of the plan files, see
+    :func:`surprise_lib.sweeps.load_plans`) is judged at the plan's last
+    complete stage, on that stage's seeds, at the level of its boundary
+    instead of ``alpha``; column ``stage`` says which ("2 of 5"; empty
+    without a plan) and ``level`` gives the level used. Without ``plans``
+    every row is judged at ``alpha``.
 
     Each arm gives one number per seed, the mean of the claim's statistic over
     the run's last ``last`` epochs (:func:`per_seed`). Columns: ``claim``
@@ -454,19 +326,26 @@ def claims(
         raise ValueError(f"power must be in (0, 1), got {power!r}")
     if table is None:
         table = results.load(results_dir)
+    followed = {_plan_key(p.experiment, t): (p, t) for p in plans or () for t in p.tests}
     rows = []
     for c in chosen:
-        arms = []
-        for which in ("a", "b"):
-            method, variant = c.arm(which)
-            runs = table[(table.experiment == c.task) & (table.method == method)
-                         & (table.variant == variant)]  # fmt: skip
-            arms.append(per_seed(runs, c.statistic, last).to_numpy(float) if len(runs)
-                        else np.empty(0))  # fmt: skip
-        x, y = (v[~np.isnan(v)] for v in arms)
+        a, b = (_arm_values(table, c, which, last) for which in ("a", "b"))
+        stage, level = "", alpha
+        found = followed.get((c.task, c.arm("a"), c.arm("b"), c.statistic))
+        if found is not None:
+            plan, _ = found
+            k, n = sequential.stage_of(plan, a, b)
+            if k:  # before the first look, the seeds there are shown, not judged
+                a, b = a[a.index < n], b[b.index < n]
+            stage = f"{k} of {len(plan.stages)}"
+            level = sequential.level(plan, k) if k else alpha
+        x, y = (v.dropna().to_numpy(float) for v in (a, b))
         m = c.margin.value
         row = {"claim": c.claim, "task": c.task, "who": c.who, "arm_a": c.arm_a,
-               "arm_b": c.arm_b, **_judge(c, x, y, alpha, power)}  # fmt: skip
+               "arm_b": c.arm_b, **_judge(c, x, y, level, power)}  # fmt: skip
+        if found is not None and not k:
+            row["verdict"] = "inconclusive"  # the plan's first look is still to come
+        row.update(stage=stage, level=level)
         row["test"] = f"TOST ±{m:g}" if c.direction == 0 else "Welch t"
         row["expected"] = {1: "a > b", -1: "a < b", 0: f"|a - b| < {m:g}"}[c.direction]
         row.update(margin=m, chapter=c.chapter, section=c.section, figure=c.figure,
@@ -475,110 +354,24 @@ def claims(
     order = ["claim", "task", "who", "arm_a", "arm_b", "n_a", "n_b", "mean_a", "sd_a",
              "mean_b", "sd_b", "difference", "ci_low", "ci_high", "p_value", "test", "verdict",
              "expected", "margin", "p_welch", "p_tost", "power", "seeds_for_80", "chapter",
-             "section", "figure", "statistic", "paper"]  # fmt: skip
+             "section", "figure", "statistic", "paper", "stage", "level"]  # fmt: skip
     return pd.DataFrame(rows)[order]
 
 
-def _p(p: float) -> str:
-    return "< 0.001" if p < 0.001 else f"{p:.3f}"
+def _plan_key(experiment: str, test) -> tuple:
+    (ma, va), (mb, vb) = test.arms()
+    return experiment, (ma, va), (mb, vb), test.statistic
 
 
-def _num(x: float) -> str:
-    return f"{x:+.3g}" if abs(x) < 1 else f"{x:+.1f}"
-
-
-def verdict_table(rows: pd.DataFrame) -> pd.DataFrame:
-    """The rows of :func:`claims` as a chapter shows them: one line per
-    comparison, means ± standard deviations, the difference with its
-    interval, both p-values, the deciding test and the verdict."""
-
-    def spread(mean: pd.Series, sd: pd.Series) -> list[str]:
-        return [f"{m:.3g} ± {s:.2g}" if abs(m) < 1 else f"{m:.1f} ± {s:.1f}"
-                for m, s in zip(mean, sd, strict=True)]  # fmt: skip
-
-    return pd.DataFrame({
-        "claim": rows.claim, "task": rows.task, "who": rows.who,
-        "a vs b": rows.arm_a + " vs " + rows.arm_b,
-        "seeds": rows.n_a.astype(str) + " / " + rows.n_b.astype(str),
-        "a": spread(rows.mean_a, rows.sd_a), "b": spread(rows.mean_b, rows.sd_b),
-        "difference [95 % CI]": [f"{_num(d)} [{_num(lo)}, {_num(hi)}]" for d, lo, hi
-                                 in zip(rows.difference, rows.ci_low, rows.ci_high, strict=True)],
-        "p (Welch)": rows.p_welch.map(_p), "p (TOST)": rows.p_tost.map(_p),
-        "test": rows.test, "verdict": rows.verdict,
-    }).set_index(["claim", "task", "who"])  # fmt: skip
-
-
-def describe(rows: pd.DataFrame) -> str:
-    """The rows of :func:`claims` in words, one line each, for a chapter to print."""
-
-    def p_is(p: float) -> str:
-        return _p(p) if p < 0.001 else f"= {_p(p)}"
-
-    return "\n".join(
-        f"{r.claim}, {r.task}, {r.who} ({r.arm_a} vs {r.arm_b}, {r.n_a} and {r.n_b} seeds): "
-        f"{r.verdict}; difference {_num(r.difference)} [{_num(r.ci_low)}, {_num(r.ci_high)}], "
-        f"Welch p {p_is(r.p_welch)}, TOST p {p_is(r.p_tost)} at ±{r.margin:g}"
-        for r in rows.itertuples()
-    )
-
-
-#: The runs each of the paper's figures is drawn from: (experiment, variant).
-FIGURES = {
-    "Fig. 1": (("mountaincar", "default"), ("cartpole", "default"), ("halfcheetah", "default")),
-    "Fig. 2": tuple(
-        (pair, "default")
-        for pair in (
-            "mountaincar-power",
-            "cartpole-xlimit",
-            "cartpole-polemass",
-            "halfcheetah-headangle",
-        )
-    ),  # fmt: skip
-    "Fig. 3": (("mountaincar-power", "default"),),
-    "Fig. 4": (
-        ("halfcheetah-headangle", "default"),
-        ("halfcheetah-headangle", "eta0_student=0.005"),
-    ),
-}
-
-
-def code_versions(results_dir: str | Path, *, per: str = "experiment") -> pd.DataFrame:
-    """Which code versions and CPUs made each figure's runs, from the manifests.
-
-    One row per figure and experiment (``per="experiment"``) or per figure
-    (``per="figure"``): ``runs``, ``commits`` (distinct git commits),
-    ``fingerprints`` (distinct fingerprints of the library's source), ``cpus``
-    (distinct CPU models), and each commit (12 characters) with its number of
-    runs, in the order of the runs' start.
-    """
-    from surprise_lib import checks, results
-
-    checks.one_of("per", per, ("experiment", "figure"))
-    root = Path(results_dir)
-    if not root.is_dir():
-        raise ValueError(f"{root}: no such results folder")
-    manifests = [results.read_manifest(d) for d in results.run_dirs(root)]
-    done = pd.DataFrame([m for m in manifests if m["status"] == "done"])
-    groups = []
-    for figure, members in FIGURES.items():
-        parts = [(experiment, variant, done[(done.experiment == experiment)
-                                            & (done.variant == variant)])
-                 for experiment, variant in members]  # fmt: skip
-        if per == "figure":
-            parts = [("all", "", pd.concat([runs for _, _, runs in parts]))]
-        groups += [(figure, *part) for part in parts]
-    rows = []
-    for figure, experiment, variant, runs in groups:
-        runs = runs.sort_values("started")
-        counts = runs.git_commit.str[:12].value_counts(sort=False)
-        rows.append({
-            "figure": figure, "experiment": experiment, "variant": variant,
-            "runs": len(runs), "commits": runs.git_commit.nunique(),
-            "fingerprints": runs.code_fingerprint.nunique(), "cpus": runs.cpu.nunique(),
-            "commit (runs)": ", ".join(f"{c} ({n})" for c, n in counts.items()),
-        })  # fmt: skip
-    table = pd.DataFrame(rows)
-    return table.drop(columns=["experiment", "variant"]) if per == "figure" else table
+def _arm_values(table: pd.DataFrame, c: Claim, which: str, last: int) -> pd.Series:
+    """One value per seed of arm ``which`` of claim ``c``, indexed by seed."""
+    method, variant = c.arm(which)
+    runs = table[(table.experiment == c.task) & (table.method == method)
+                 & (table.variant == variant)]  # fmt: skip
+    if not len(runs):
+        return pd.Series(dtype=float, index=pd.Index([], name="seed"))
+    values = per_seed(runs, c.statistic, last)
+    return values.droplevel(["experiment", "method", "variant"])
 
 
 def replay(
@@ -613,8 +406,8 @@ def replay(
     policy.load_state_dict(torch.load(path, weights_only=True))
     draw = action_sampler(policy, np.random.default_rng(seed))
     out = []
-    for k in range(episodes):
-        obs, _ = env.reset(seed=seed + k)
+    for episode_seed in seeding.copy_seeds(seed, episodes):
+        obs, _ = env.reset(seed=episode_seed)
         rows, done = [], False
         while not done:
             act = env_action(draw(obs[None].astype(np.float32))[0], env.action_space)

@@ -18,17 +18,14 @@ group-sequential software), exactly enough to reproduce the published
 values (4.877, 3.357, 2.680, 2.290, 2.031 for five equal looks).
 
 Stage ``k`` uses the seeds ``0 .. k * stage_size - 1`` (only complete stages
-count, so a half-finished stage changes nothing). Each test of a plan is a
-Welch comparison of one statistic per seed (:func:`surprise_lib.analysis.per_seed`)
-between two arms, turned into a z value through its p-value:
-
-- ``kind = "difference"``: crossing ``|z| >= c_k`` stops the test; the
-  difference is then *reproduced* when its sign is the paper's ``direction``
-  and *contradicted* otherwise; at the last stage without a crossing it is
-  *inconclusive*;
-- ``kind = "equivalence"``: two one-sided Welch tests against ``±margin``
-  (TOST) at the look's one-sided level ``1 - Phi(c_k)``; both passing means
-  *equivalent*; a crossing of the difference boundary means *contradicted*.
+count, so a half-finished stage changes nothing). Each test of a plan
+compares one statistic per seed (:func:`surprise_lib.stats.per_seed`) between
+two arms with Welch's t-test and the TOST equivalence test at the test's
+``margin``, both at the look's nominal level (its boundary as a p-value), and
+:func:`surprise_lib.stats.decide` gives the verdict: a claimed difference is
+*reproduced* or *contradicted* once Welch's test crosses, a claimed sameness
+(``kind = "equivalence"``) is *equivalent* once TOST passes, and a test still
+undecided at the last stage is *inconclusive*.
 
 A plan's sweep stops when its ``primary`` test is decided, or at
 ``max_seeds``; its other tests are read at the same looks.
@@ -46,8 +43,18 @@ from scipy.optimize import brentq
 from scipy.stats import norm
 
 from surprise_lib import checks
+from surprise_lib.stats import decide, per_seed, tost, welch
 
-__all__ = ["Plan", "PlanTest", "boundaries", "look", "plan_from_dict", "stage_seeds"]
+__all__ = [
+    "Plan",
+    "PlanTest",
+    "boundaries",
+    "level",
+    "look",
+    "plan_from_dict",
+    "stage_of",
+    "stage_seeds",
+]
 
 KINDS = ("difference", "equivalence")
 DIRECTIONS = ("greater", "less")
@@ -117,8 +124,19 @@ class PlanTest:
                 f"{self.label}: a difference test needs direction one of {DIRECTIONS}; "
                 f"got {self.direction!r}"
             )
-        if self.kind == "equivalence" and not (self.margin and self.margin > 0):
-            raise ValueError(f"{self.label}: an equivalence test needs a margin > 0")
+        if not (isinstance(self.margin, int | float) and self.margin > 0):
+            raise ValueError(f"{self.label}: every test needs an equivalence margin > 0")
+
+    @property
+    def sign(self) -> int:
+        """The claimed sign of a - b: +1, -1, or 0 for a claimed sameness."""
+        if self.kind == "equivalence":
+            return 0
+        return 1 if self.direction == "greater" else -1
+
+    def arms(self) -> tuple[tuple[str, str], tuple[str, str]]:
+        """(method, variant) of arm a and of arm b."""
+        return (self.arm_a, self.variant_a), (self.arm_b, self.variant_b)
 
 
 @dataclass(frozen=True)
@@ -182,59 +200,52 @@ def _arm(stats: pd.Series, plan: Plan, method: str, variant: str) -> pd.Series:
         return stats.iloc[:0]
 
 
+def stage_of(plan: Plan, a: pd.Series, b: pd.Series) -> tuple[int, int]:
+    """The last stage whose seeds both arms (per-seed values indexed by seed)
+    have all finished, and its seeds per arm; (0, 0) before the first."""
+    done = [k for k, n in enumerate(plan.stages, 1) if _complete(a, b, n)]
+    return (done[-1], plan.stages[done[-1] - 1]) if done else (0, 0)
+
+
+def level(plan: Plan, stage: int) -> float:
+    """The two-sided nominal level of the look after ``stage`` (its boundary as a
+    p-value: a test at this level is a crossing)."""
+    return float(2 * norm.sf(plan.bounds[stage - 1]))
+
+
 def look(plan: Plan, table: pd.DataFrame) -> pd.DataFrame:
     """Each test of ``plan`` at the last complete stage of ``table`` (the
     long table of :func:`surprise_lib.results.load`): one row per test with
-    the stage, seeds per arm, difference, p-value, z, boundary and decision
-    (reproduced, contradicted, equivalent, inconclusive or continue)."""
-    from scipy.stats import ttest_ind
-
-    from surprise_lib.analysis import per_seed
-
-    bounds = plan.bounds
+    the stage, seeds per arm, difference, p-values, z, boundary and decision
+    (one of :data:`surprise_lib.stats.VERDICTS`, or "continue" while an
+    undecided test has stages left)."""
     rows = []
     for test in plan.tests:
-        stats = per_seed(table, test.statistic, last=test.last)
-        a_all = _arm(stats, plan, test.arm_a, test.variant_a)
-        b_all = _arm(stats, plan, test.arm_b, test.variant_b)
-        done = [k for k, n in enumerate(plan.stages, 1) if _complete(a_all, b_all, n)]
-        stage = done[-1] if done else 0
-        n = plan.stages[stage - 1] if stage else 0
-        a, b = a_all[a_all.index < n], b_all[b_all.index < n]
+        values = per_seed(table, test.statistic, last=test.last)
+        (ma, va), (mb, vb) = test.arms()
+        a_all, b_all = _arm(values, plan, ma, va), _arm(values, plan, mb, vb)
+        stage, n = stage_of(plan, a_all, b_all)
         row: dict[str, Any] = {
             "claim": test.claim, "label": test.label, "kind": test.kind,
             "primary": test.primary, "stage": stage, "stages": len(plan.stages),
-            "n_a": len(a), "n_b": len(b),
+            "n_a": n, "n_b": n,
         }  # fmt: skip
         if stage == 0:
             rows.append({**row, "decision": "continue"})
             continue
-        c = bounds[stage - 1]
-        diff = float(a.mean() - b.mean())
-        p = float(ttest_ind(a, b, equal_var=False).pvalue) if diff != 0 else 1.0
-        z = math.copysign(norm.isf(p / 2), diff) if p < 1 else 0.0
-        row.update(difference=diff, p_value=p, z=z, boundary=c, nominal_p=2 * norm.sf(c))
-        crossed = abs(z) >= c
-        last = stage == len(plan.stages)
-        if test.kind == "difference":
-            expected = np.sign(diff) == (1 if test.direction == "greater" else -1)
-            decision = (
-                ("reproduced" if expected else "contradicted")
-                if crossed
-                else ("inconclusive" if last else "continue")
-            )
-        else:
-            lower = ttest_ind(a + test.margin, b, equal_var=False, alternative="greater").pvalue
-            upper = ttest_ind(a - test.margin, b, equal_var=False, alternative="less").pvalue
-            tost = float(max(lower, upper))
-            row["tost_p"] = tost
-            if crossed:
-                decision = "contradicted"
-            elif tost < norm.sf(c):
-                decision = "equivalent"
-            else:
-                decision = "inconclusive" if last else "continue"
-        rows.append({**row, "decision": decision})
+        x = a_all[a_all.index < n].to_numpy(float)
+        y = b_all[b_all.index < n].to_numpy(float)
+        alpha = level(plan, stage)
+        p_welch, _, _ = welch(x, y, alpha)
+        p_tost = tost(x, y, test.margin)
+        diff = float(x.mean() - y.mean())
+        z = math.copysign(norm.isf(p_welch / 2), diff) if p_welch < 1 else 0.0
+        decision = decide(test.sign, diff, p_welch, p_tost, alpha)
+        if decision == "inconclusive" and stage < len(plan.stages):
+            decision = "continue"
+        rows.append({**row, "difference": diff, "p_value": p_welch, "tost_p": p_tost, "z": z,
+                     "boundary": plan.bounds[stage - 1], "nominal_p": alpha,
+                     "decision": decision})  # fmt: skip
     return pd.DataFrame(rows)
 
 

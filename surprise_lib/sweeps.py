@@ -42,6 +42,7 @@ __all__ = [
     "Sweep",
     "Variant",
     "eta_grid_values",
+    "load_plans",
     "load_sweep",
 ]
 
@@ -279,6 +280,15 @@ SWEEPS: dict[str, Sweep] = {
         ),
     )
 }
+
+
+def load_plans(folder: str | Path) -> list[Plan]:
+    """The plans of the sweep files in ``folder`` (those with a ``[plan]`` table)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"no plans folder {folder}")
+    sweeps = [load_sweep(str(p)) for p in sorted(folder.glob("*.toml"))]
+    return [s.plan for s in sweeps if s.plan is not None]
 
 
 def load_sweep(name_or_file: str) -> Sweep:

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from surprise_lib import analysis
+from surprise_lib import analysis, stats
 from surprise_lib.runner import execute
 from surprise_lib.sweeps import RunSpec
 from surprise_lib.teaching import TeachingConfig
@@ -103,13 +103,13 @@ def test_welch_interval_and_tost_match_their_closed_forms():
     rng = np.random.default_rng(1)
     x, y = rng.normal(3.0, 1.0, 8), rng.normal(2.0, 3.0, 11)
     d, se, dof, t = _welch_closed_form(x, y)
-    p, low, high = analysis._welch(x, y)
+    p, low, high = stats.welch(x, y)
     assert p == pytest.approx(2 * t.sf(abs(d) / se, dof), rel=1e-9)
     assert (low, high) == pytest.approx((d - t.ppf(0.975, dof) * se, d + t.ppf(0.975, dof) * se))
     for margin in (0.5, 2.0, 6.0):
         # TOST: the larger p of H0 d <= -margin and H0 d >= +margin.
         expected = max(t.sf((d + margin) / se, dof), t.sf((margin - d) / se, dof))
-        assert analysis._tost(x, y, margin) == pytest.approx(expected, rel=1e-9)
+        assert stats.tost(x, y, margin) == pytest.approx(expected, rel=1e-9)
 
 
 def test_power_and_seeds_match_the_noncentral_t():
@@ -233,3 +233,27 @@ def test_verdict_table_and_describe_show_the_claims_rows():
     assert (
         words.startswith("C3 larger forces, mountaincar-power, teacher") and "reproduced" in words
     )
+
+
+def test_claims_follow_a_plan_at_its_last_complete_stage() -> None:
+    """A comparison a plan follows is judged on its last complete stage's seeds at
+    that look's level: a difference a fixed 5 % test calls significant is not yet
+    one at the first look of a five-look plan, and seeds past the stage are left out."""
+    from surprise_lib.sequential import Plan, PlanTest, level
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for method, shift in (("ours", 1.2), ("surprise", 0.0)):
+        for seed in range(13):
+            force = shift + rng.standard_normal()
+            rows.append(dict(experiment="mountaincar-power", method=method, variant="default",
+                             seed=seed, epoch=0, teacher_mean_abs_action=force))  # fmt: skip
+    table = pd.DataFrame(rows)
+    test = PlanTest("C3", "force", "teacher", "teacher_mean_abs_action", "ours", "surprise",
+                    direction="greater", margin=0.1, primary=True)  # fmt: skip
+    plan = Plan("mountaincar-power", (test,), stage_size=10, max_seeds=50)
+    fixed = analysis.claims("unused", claim="C3", table=table).iloc[0]
+    (staged,) = analysis.claims("unused", claim="C3", table=table, plans=[plan]).itertuples()
+    assert (fixed.n_a, fixed.stage, fixed.verdict) == (13, "", "reproduced")
+    assert (staged.n_a, staged.stage, staged.verdict) == (10, "1 of 5", "inconclusive")
+    assert staged.level == pytest.approx(level(plan, 1)) and staged.level < 1e-5

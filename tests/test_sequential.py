@@ -55,6 +55,7 @@ def _table(a: list[float], b: list[float], column: str = "student_return") -> pd
 
 
 def _plan(kind="difference", **more) -> Plan:
+    more.setdefault("margin", 5.0)
     test = PlanTest("C2", "t", "student", "student_return", "ours", "surprise", kind=kind,
                     primary=True, **more)  # fmt: skip
     return Plan("x", (test,), stage_size=5, max_seeds=10)
@@ -73,10 +74,13 @@ def test_look_decides_only_on_complete_stages() -> None:
     # The other direction is a contradiction.
     row = look(_plan(direction="less"), far).iloc[0]
     assert row.decision == "contradicted"
-    # No difference at the last stage: inconclusive; before it: continue.
+    # No difference shown at the last stage: inconclusive (or equivalent, when
+    # the margin is wide enough); before it: continue.
     same = _table(list(rng.standard_normal(10)), list(rng.standard_normal(10)))
-    assert look(plan, same).iloc[0].decision == "inconclusive"
-    assert look(plan, same[same.seed < 5]).iloc[0].decision == "continue"
+    narrow = _plan(direction="greater", margin=0.01)
+    assert look(narrow, same).iloc[0].decision == "inconclusive"
+    assert look(narrow, same[same.seed < 5]).iloc[0].decision == "continue"
+    assert look(_plan(direction="greater", margin=5.0), same).iloc[0].decision == "equivalent"
 
 
 def test_equivalence_needs_both_one_sided_tests() -> None:
@@ -92,11 +96,25 @@ def test_plan_checks_its_fields() -> None:
     with pytest.raises(ValueError, match="direction"):
         _plan(direction="bigger")
     with pytest.raises(ValueError, match="margin"):
-        _plan("equivalence")
+        _plan("equivalence", margin=0.0)
     with pytest.raises(ValueError, match="exactly one primary"):
         Plan("x", (), stage_size=5, max_seeds=10)
     with pytest.raises(ValueError, match="stage must be"):
         stage_seeds(_plan(direction="greater"), 3)
+
+
+def test_plan_margins_are_the_claims_margins() -> None:
+    """A plan and the claims table judge sameness with the same margin."""
+    from surprise_lib.analysis import CLAIMS
+
+    for path in sorted((REPO / "plans").glob("*.toml")):
+        plan = load_sweep(str(path)).plan
+        for test in plan.tests:
+            (found,) = [c for c in CLAIMS if c.task == plan.experiment
+                        and c.statistic == test.statistic and c.arm("a") == test.arms()[0]
+                        and c.arm("b") == test.arms()[1]]  # fmt: skip
+            assert found.margin.value == test.margin, (path.name, test.label)
+            assert found.direction == test.sign, (path.name, test.label)
 
 
 def test_committed_plans_load_and_stage_their_seeds() -> None:

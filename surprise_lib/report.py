@@ -1,0 +1,130 @@
+"""The claims table for readers: its columns in words, a plain reading of the
+verdicts, and the code versions and CPUs behind each figure.
+
+:func:`surprise_lib.analysis.claims` computes the verdicts; these functions
+only show them (the Reproduction report and chapters 8-11 call them through
+:mod:`surprise_lib.analysis`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+__all__ = ["FIGURES", "code_versions", "describe", "verdict_table"]
+
+
+def _p(p: float) -> str:
+    return "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
+def _num(x: float) -> str:
+    return f"{x:+.3g}" if abs(x) < 1 else f"{x:+.1f}"
+
+
+def _stage(stage: str, level: float) -> str:
+    if not stage:
+        return ""
+    if stage.startswith("0 "):
+        return f"before stage 1 (of {stage.split()[-1]})"
+    return f"{stage} ({_p(level)})"
+
+
+def verdict_table(rows: pd.DataFrame) -> pd.DataFrame:
+    """The rows of :func:`claims` as a chapter shows them: one line per
+    comparison, means ± standard deviations, the difference with its
+    interval, both p-values, the deciding test, the stage of a pre-registered
+    plan with the level of its look, and the verdict."""
+
+    def spread(mean: pd.Series, sd: pd.Series) -> list[str]:
+        return [f"{m:.3g} ± {s:.2g}" if abs(m) < 1 else f"{m:.1f} ± {s:.1f}"
+                for m, s in zip(mean, sd, strict=True)]  # fmt: skip
+
+    return pd.DataFrame({
+        "claim": rows.claim, "task": rows.task, "who": rows.who,
+        "a vs b": rows.arm_a + " vs " + rows.arm_b,
+        "seeds": rows.n_a.astype(str) + " / " + rows.n_b.astype(str),
+        "a": spread(rows.mean_a, rows.sd_a), "b": spread(rows.mean_b, rows.sd_b),
+        "difference [CI at the level]": [f"{_num(d)} [{_num(lo)}, {_num(hi)}]" for d, lo, hi
+                                 in zip(rows.difference, rows.ci_low, rows.ci_high, strict=True)],
+        "p (Welch)": rows.p_welch.map(_p), "p (TOST)": rows.p_tost.map(_p),
+        "test": rows.test,
+        "plan stage (level)": [_stage(st, lv) for st, lv
+                               in zip(rows.get("stage", [""] * len(rows)),
+                                      rows.get("level", [0.05] * len(rows)), strict=True)],
+        "verdict": rows.verdict,
+    }).set_index(["claim", "task", "who"])  # fmt: skip
+
+
+def describe(rows: pd.DataFrame) -> str:
+    """The rows of :func:`claims` in words, one line each, for a chapter to print."""
+
+    def p_is(p: float) -> str:
+        return _p(p) if p < 0.001 else f"= {_p(p)}"
+
+    return "\n".join(
+        f"{r.claim}, {r.task}, {r.who} ({r.arm_a} vs {r.arm_b}, {r.n_a} and {r.n_b} seeds): "
+        f"{r.verdict}; difference {_num(r.difference)} [{_num(r.ci_low)}, {_num(r.ci_high)}], "
+        f"Welch p {p_is(r.p_welch)}, TOST p {p_is(r.p_tost)} at ±{r.margin:g}"
+        for r in rows.itertuples()
+    )
+
+
+#: The runs each of the paper's figures is drawn from: (experiment, variant).
+FIGURES = {
+    "Fig. 1": (("mountaincar", "default"), ("cartpole", "default"), ("halfcheetah", "default")),
+    "Fig. 2": tuple(
+        (pair, "default")
+        for pair in (
+            "mountaincar-power",
+            "cartpole-xlimit",
+            "cartpole-polemass",
+            "halfcheetah-headangle",
+        )
+    ),  # fmt: skip
+    "Fig. 3": (("mountaincar-power", "default"),),
+    "Fig. 4": (
+        ("halfcheetah-headangle", "default"),
+        ("halfcheetah-headangle", "eta0_student=0.005"),
+    ),
+}
+
+
+def code_versions(results_dir: str | Path, *, per: str = "experiment") -> pd.DataFrame:
+    """Which code versions and CPUs made each figure's runs, from the manifests.
+
+    One row per figure and experiment (``per="experiment"``) or per figure
+    (``per="figure"``): ``runs``, ``commits`` (distinct git commits),
+    ``fingerprints`` (distinct fingerprints of the library's source), ``cpus``
+    (distinct CPU models), and each commit (12 characters) with its number of
+    runs, in the order of the runs' start.
+    """
+    from surprise_lib import checks, results
+
+    checks.one_of("per", per, ("experiment", "figure"))
+    root = Path(results_dir)
+    if not root.is_dir():
+        raise ValueError(f"{root}: no such results folder")
+    manifests = [results.read_manifest(d) for d in results.run_dirs(root)]
+    done = pd.DataFrame([m for m in manifests if m["status"] == "done"])
+    groups = []
+    for figure, members in FIGURES.items():
+        parts = [(experiment, variant, done[(done.experiment == experiment)
+                                            & (done.variant == variant)])
+                 for experiment, variant in members]  # fmt: skip
+        if per == "figure":
+            parts = [("all", "", pd.concat([runs for _, _, runs in parts]))]
+        groups += [(figure, *part) for part in parts]
+    rows = []
+    for figure, experiment, variant, runs in groups:
+        runs = runs.sort_values("started")
+        counts = runs.git_commit.str[:12].value_counts(sort=False)
+        rows.append({
+            "figure": figure, "experiment": experiment, "variant": variant,
+            "runs": len(runs), "commits": runs.git_commit.nunique(),
+            "fingerprints": runs.code_fingerprint.nunique(), "cpus": runs.cpu.nunique(),
+            "commit (runs)": ", ".join(f"{c} ({n})" for c, n in counts.items()),
+        })  # fmt: skip
+    table = pd.DataFrame(rows)
+    return table.drop(columns=["experiment", "variant"]) if per == "figure" else table
