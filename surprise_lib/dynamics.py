@@ -36,7 +36,6 @@ transitions in a bounded replay and takes a few Adam steps on the NLL.
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -45,7 +44,7 @@ from torch import nn
 from torch.distributions import Independent, Normal
 
 from surprise_lib import checks, fastmlp, seeding, transitions
-from surprise_lib.gaussian import gaussian_nll, mean_std, soft_clamp
+from surprise_lib.gaussian import flush_denormals, gaussian_nll, mean_std, soft_clamp
 from surprise_lib.replay import Replay
 from surprise_lib.settings import Settings, setting
 
@@ -58,24 +57,6 @@ __all__ = [
     "gaussian_nll",
     "soft_clamp",
 ]
-
-
-@contextmanager
-def _flush_denormals() -> Iterator[None]:
-    """Treat subnormal floats as zero inside the block.
-
-    Adam's moment estimates for a unit that stopped receiving gradient decay
-    geometrically into the subnormal range, where CPU arithmetic is up to a
-    hundred times slower; flushing them keeps every fit equally fast. The
-    previous setting (probed, as torch has no getter) is restored afterwards.
-    """
-    was_on = bool((torch.tensor([1e-39]) * 1.0).item() == 0.0)
-    torch.set_flush_denormal(True)
-    try:
-        yield
-    finally:
-        if not was_on:
-            torch.set_flush_denormal(False)
 
 
 @dataclass(frozen=True)
@@ -286,7 +267,7 @@ class GaussianDynamics(nn.Module):
         if self.settings.fresh_optimizer:
             self.optimizer = self._new_optimizer()
 
-        with _flush_denormals():
+        with flush_denormals():
             net = self._flat_net() if self.settings.fast else None
             if net is None:
                 return self._steps_autograd(n_steps)

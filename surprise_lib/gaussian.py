@@ -1,13 +1,17 @@
 """The Gaussian pieces a dynamics model is built from: its likelihood, the soft
-bounds of its log-variance and the statistics that standardise its data."""
+bounds of its log-variance, the statistics that standardise its data, and the
+float mode its fits run in."""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import torch
 import torch.nn.functional as F
 from torch.distributions import Independent, Normal
 
-__all__ = ["gaussian_nll", "mean_std", "soft_clamp"]
+__all__ = ["flush_denormals", "gaussian_nll", "mean_std", "soft_clamp"]
 
 # A standard deviation below this is treated as "this column never varied":
 # it is left unscaled rather than divided by almost zero.
@@ -49,3 +53,21 @@ def mean_std(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     std, mean = torch.std_mean(x, dim=0, correction=0)
     std = torch.where(std < _MIN_STD, torch.ones_like(std), std)
     return mean, std
+
+
+@contextmanager
+def flush_denormals() -> Iterator[None]:
+    """Treat subnormal floats as zero inside the block.
+
+    Adam's moment estimates for a unit that stopped receiving gradient decay
+    geometrically into the subnormal range, where CPU arithmetic is up to a
+    hundred times slower; flushing them keeps every fit equally fast. The
+    previous setting (probed, as torch has no getter) is restored afterwards.
+    """
+    was_on = bool((torch.tensor([1e-39]) * 1.0).item() == 0.0)
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        if not was_on:
+            torch.set_flush_denormal(False)
