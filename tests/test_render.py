@@ -1,0 +1,186 @@
+"""Watching saved policies: frames, animations, the agents' own environments,
+and restoring the final policies of a finished run only when it retrains equal."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from surprise_lib import render
+from surprise_lib.runner import execute
+from surprise_lib.sweeps import RunSpec
+from surprise_lib.teaching import TeachingConfig
+
+torch.set_num_threads(1)
+
+
+def push_right(policy) -> None:
+    """Make a categorical cart-pole policy push right whatever it sees."""
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.zero_()
+        policy.logits_net[-1].bias.copy_(torch.tensor([-10.0, 10.0]))
+
+
+@pytest.fixture
+def cartpole_run(tmp_path: Path) -> Path:
+    """A run folder of the short-track pair whose two policies always push right."""
+    from surprise_lib.policies import make_policy
+
+    cfg = TeachingConfig(experiment="cartpole-xlimit", method="ours", seed=0)
+    (tmp_path / "config.json").write_text(cfg.to_json(), encoding="utf8")
+    (tmp_path / "policies").mkdir()
+    import gymnasium as gym
+
+    env = gym.make(cfg.env_id)
+    for agent, hidden in [
+        ("teacher", cfg.teacher.policy_hidden),
+        ("student", cfg.student.policy_hidden),
+    ]:
+        policy = make_policy(env.observation_space, env.action_space, hidden)
+        push_right(policy)
+        torch.save(policy.state_dict(), tmp_path / "policies" / f"{agent}_final.pt")
+    return tmp_path
+
+
+def test_rollout_frames_have_the_asked_count_and_size(cartpole_run):
+    policy, cfg = render.load_policy(cartpole_run, "teacher")
+    episode = render.rollout(
+        policy, cfg.env_id, {"x_limit": 100.0}, max_steps=10, frame_every=2, width=160
+    )
+    assert episode.steps == 10 and not episode.terminated
+    assert len(episode.frames) == 1 + 5  # the reset's frame, then every second step
+    assert {f.shape for f in episode.frames} == {(107, 160, 3)}  # 600 x 400 scaled
+    assert episode.frames[0].dtype == np.uint8
+
+
+def test_the_students_tighter_track_ends_its_episode_first(cartpole_run):
+    anim = render.side_by_side(cartpole_run, frame_every=5, width=120)
+    teacher, student = anim.episodes
+    assert teacher.env_kwargs["x_limit"] == 3.6 and student.env_kwargs["x_limit"] == 2.4
+    assert student.terminated and teacher.terminated
+    # The Student leaves its 2.4 m track while the Teacher still has track left.
+    assert student.steps < teacher.steps
+    assert "2.4" in anim.alt and "3.6" in anim.alt and "Student" in anim.alt
+
+
+def test_animation_decodes_to_its_frames(cartpole_run):
+    anim = render.side_by_side(cartpole_run, max_steps=12, frame_every=3, width=100)
+    image = Image.open(io.BytesIO(anim.data))
+    assert image.format == "WEBP" and image.is_animated
+    assert image.n_frames == anim.n_frames == 1 + 4
+    assert image.size == (anim.width, anim.height) and anim.width == 2 * 100
+    html = anim._repr_html_()
+    assert html.startswith('<img class="agent-animation" src="data:image/webp;base64,')
+    assert "alt=" in html and "http" not in html
+
+
+def test_gif_and_bad_arguments():
+    frames = [np.full((8, 10, 3), v, np.uint8) for v in (0, 128, 255)]
+    gif = render.animate(frames, format="gif", fps=10)
+    assert Image.open(io.BytesIO(gif.data)).n_frames == 3 and gif.mime == "image/gif"
+    with pytest.raises(ValueError, match="format must be one of webp, gif, got 'mp4'"):
+        render.animate(frames, format="mp4")
+    with pytest.raises(ValueError, match="frames is empty"):
+        render.animate([])
+    with pytest.raises(ValueError, match="one size"):
+        render.animate([frames[0], np.zeros((4, 4, 3), np.uint8)])
+
+
+def test_deterministic_actions_are_the_mean_and_the_most_likely(cartpole_run):
+    from surprise_lib.policies import GaussianPolicy
+
+    policy, _ = render.load_policy(cartpole_run, "student")
+    assert render._deterministic(policy)(np.zeros(5, np.float32)) == 1
+    gaussian = GaussianPolicy(2, 1, (4,))
+    obs = np.array([0.1, -0.2], np.float32)
+    expected = gaussian.mean_net(torch.as_tensor(obs)[None])[0].detach().numpy()
+    np.testing.assert_array_equal(render._deterministic(gaussian)(obs), expected)
+
+
+def test_a_folder_without_policies_names_itself_and_the_files(tmp_path):
+    cfg = TeachingConfig(experiment="mountaincar-power", method="ours", seed=0)
+    (tmp_path / "config.json").write_text(cfg.to_json(), encoding="utf8")
+    with pytest.raises(FileNotFoundError) as err:
+        render.load_policy(tmp_path, "student")
+    message = str(err.value)
+    assert str(tmp_path) in message and "student_final.pt" in message
+    assert "saved there: nothing" in message
+    with pytest.raises(FileNotFoundError, match="teacher_epoch7.pt"):
+        render.load_policy(tmp_path, "teacher", epoch=7)
+    with pytest.raises(ValueError, match="agent must be one of teacher, student, got 'pupil'"):
+        render.load_policy(tmp_path, "pupil")
+
+
+def test_restore_writes_the_policies_the_run_ended_with(tmp_path):
+    cfg = TeachingConfig(
+        experiment="cartpole-xlimit", method="ours", seed=3, epochs=2, batch_size=200
+    )
+    assert execute(RunSpec(cfg, "tiny"), tmp_path).status == "done"
+    run_dir = next(tmp_path.rglob("manifest.json")).parent
+    kept = {p.name: p.read_bytes() for p in (run_dir / "policies").glob("*_final.pt")}
+    assert sorted(kept) == ["student_final.pt", "teacher_final.pt"]
+    for name in kept:
+        (run_dir / "policies" / name).unlink()
+    report = render.restore_final_policies(run_dir)
+    assert report["files"] == ["teacher_final.pt", "student_final.pt"]
+    for name, data in kept.items():
+        restored = torch.load(run_dir / "policies" / name, weights_only=True)
+        original = torch.load(io.BytesIO(data), weights_only=True)
+        assert restored.keys() == original.keys()
+        assert all(torch.equal(restored[k], original[k]) for k in original)
+    assert json.loads((run_dir / "policies" / "restored.json").read_text())["epochs_checked"] == 2
+
+
+def test_restore_refuses_a_history_that_differs(tmp_path):
+    from surprise_lib import results
+
+    cfg = TeachingConfig(
+        experiment="mountaincar-power", method="surprise", seed=1, epochs=2, batch_size=200
+    )
+    assert execute(RunSpec(cfg, "tiny"), tmp_path).status == "done"
+    run_dir = next(tmp_path.rglob("manifest.json")).parent
+    for p in (run_dir / "policies").glob("*"):
+        p.unlink()
+    # Another run's history, vouched for by the manifest: as if made on another CPU.
+    manifest = results.read_manifest(run_dir)
+    table = results.read_history(run_dir, manifest)
+    table.loc[1, "teacher_surprise"] += 0.25
+    text = results.history_csv(table)
+    (run_dir / "history.csv").write_text(text, encoding="utf8")
+    manifest["history_sha256"] = results.sha256(text)
+    (run_dir / "manifest.json").write_text(json.dumps(manifest), encoding="utf8")
+    with pytest.raises(
+        render.HistoryMismatch,
+        match=r"epoch 1; largest difference 0\.25 in "
+        r"column 'teacher_surprise'.*nothing written",
+    ):
+        render.restore_final_policies(run_dir)
+    assert not list((run_dir / "policies").glob("*"))
+
+
+def test_saved_runs_lists_folders_with_both_final_policies(tmp_path):
+    for path in [
+        "ours/default/seed1",
+        "ours/default/seed0",
+        "ours/authors-fit/seed0",
+        "surprise/default/seed0",
+        "ours/default/seed2",
+    ]:
+        (tmp_path / "x" / path / "policies").mkdir(parents=True)
+        for agent in ("teacher", "student"):
+            if path != "ours/default/seed2" or agent == "teacher":
+                (tmp_path / "x" / path / "policies" / f"{agent}_final.pt").touch()
+    found = [
+        p.relative_to(tmp_path / "x").as_posix() for p in render.saved_runs(tmp_path, "x", "ours")
+    ]
+    assert found == ["ours/default/seed0", "ours/default/seed1", "ours/authors-fit/seed0"]
+    teachers = render.saved_runs(tmp_path, "x", "ours", "default", agents=("teacher",))
+    assert [p.name for p in teachers] == ["seed0", "seed1", "seed2"]
+    assert render.saved_runs(tmp_path, "missing") == []
