@@ -10,8 +10,13 @@ Every chapter starts with::
 and then draws with the colours and functions below, so the Teacher is the
 same blue and the Student the same red on every page:
 
+- :data:`METHOD_NAMES` and :data:`METHOD_COLOURS`: one name and one colour
+  per method on every page (Okabe and Ito's colour-blind-safe palette), and
+  :data:`COLUMN_NAMES`, the words for the history's columns;
 - :func:`learning_curves`: returns (or any column) against epochs, the mean
-  over seeds as a line and mean ± one standard deviation shaded;
+  over seeds as a line and a band that fits the quantity (a standard error
+  or quantiles, clipped to the quantity's range; a Wilson interval for a
+  success rate; the old mean ± std on request);
 - :func:`phase_portrait`: MountainCar states in the (position, velocity)
   plane, coloured by the force applied there (or by any other value);
 - :func:`state_map` and :func:`surprise_map`: a value over a grid of
@@ -37,15 +42,22 @@ from matplotlib.colors import LogNorm, Normalize
 from surprise_lib import checks
 
 __all__ = [
+    "BANDS",
+    "COLUMN_NAMES",
     "GOAL",
+    "METHOD_COLOURS",
+    "METHOD_NAMES",
     "OTHERS",
     "PLAIN",
     "POSITION",
     "STUDENT",
     "TEACHER",
     "VELOCITY",
+    "band",
+    "column_name",
     "learning_curves",
     "mean_std",
+    "method_name",
     "mountaincar_grid",
     "phase_portrait",
     "quick",
@@ -62,6 +74,41 @@ STUDENT = "#d62728"
 PLAIN = "0.45"
 #: Colours for further curves in one figure, none of them the Teacher's or Student's.
 OTHERS = ("#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#17becf", "#e377c2")
+
+#: The one name of each method (``TeachingConfig.method``) in every figure and table.
+METHOD_NAMES = {
+    "ours": "balancing Teacher",
+    "surprise": "surprise maximisation",
+    "trpo": "TRPO",
+    "ppo": "PPO",
+}
+#: The one colour of each method in every figure: Okabe and Ito's palette,
+#: told apart with any of the common colour-vision deficiencies.
+METHOD_COLOURS = {
+    "ours": "#0072B2",  # blue
+    "surprise": "#E69F00",  # orange
+    "trpo": "#009E73",  # bluish green
+    "ppo": "#CC79A7",  # reddish purple
+}
+#: Words for the history's columns (legends and axis labels never show raw names).
+COLUMN_NAMES = {
+    "teacher_return": "Teacher's return",
+    "student_return": "Student's return",
+    "teacher_success_rate": "Teacher's episodes at the goal",
+    "student_success_rate": "Student's episodes at the goal",
+    "teacher_surprise": "Teacher surprise",
+    "student_surprise": "Student surprise",
+    "eta_teacher": "η_T",
+    "eta_student": "η_S",
+    "intrinsic_reward": "intrinsic reward",
+    "teacher_mean_abs_action": "Teacher's mean |force|",
+    "bc_loss": "cloning loss",
+    "epoch": "epoch",
+}
+#: The agents' line styles when one figure shows both.
+AGENT_LINESTYLES = {"teacher": "-", "student": "--"}
+#: The bands :func:`learning_curves` can draw.
+BANDS = ("sem", "quantile", "std", "wilson", "none")
 
 #: MountainCar's state space and its flag (gymnasium's limits).
 POSITION = (-1.2, 0.6)
@@ -109,12 +156,91 @@ def mean_std(data: pd.DataFrame, y: str, x: str = "epoch") -> pd.DataFrame:
     return stats.rename(columns={"count": "n"}).fillna({"std": 0.0})
 
 
+def method_name(method: str) -> str:
+    """The book's name of ``method`` (:data:`METHOD_NAMES`), else ``method`` itself."""
+    return METHOD_NAMES.get(method, method)
+
+
+def column_name(column: str) -> str:
+    """Words for a history column (:data:`COLUMN_NAMES`), else the name with spaces."""
+    return COLUMN_NAMES.get(column, column.replace("_", " "))
+
+
 def _default_colour(column: str) -> str | None:
     if column.startswith("teacher"):
         return TEACHER
     if column.startswith("student"):
         return STUDENT
     return None
+
+
+def _agent_linestyle(column: str, index: int) -> str:
+    agent = column.split("_")[0]
+    return AGENT_LINESTYLES.get(agent, _LINESTYLES[index % len(_LINESTYLES)])
+
+
+def band(
+    rows: pd.DataFrame,
+    y: str,
+    x: str = "epoch",
+    kind: str = "sem",
+    limits: tuple[float | None, float | None] | None = None,
+) -> pd.DataFrame:
+    """The line and band :func:`learning_curves` draws for ``y`` over the rows
+    sharing each ``x``: index ``x``, columns ``centre``, ``low``, ``high``.
+
+    ``kind``: ``"sem"`` mean ± one standard error (std / sqrt(n));
+    ``"quantile"`` the median and the 25th to 75th percentiles; ``"std"`` mean
+    ± one standard deviation; ``"wilson"`` for a success rate ``y`` (a share in
+    [0, 1], such as ``teacher_success_rate``): the share of all episodes at
+    each ``x`` that succeeded, pooled over seeds, weighted by the episode
+    column (``teacher_episodes`` for ``teacher_success_rate``), with its
+    Wilson 95 % interval; ``"none"`` the mean alone. The band is clipped to
+    ``limits`` (default: the smallest and largest value of ``y`` in ``rows``,
+    so a 0/100 return never shows a band below 0 or above 100).
+    """
+    kind = checks.one_of("band", kind, BANDS)
+    if kind == "wilson":
+        from surprise_lib.analysis import wilson_interval
+
+        episodes = y.replace("success_rate", "episodes")
+        if episodes == y or episodes not in rows:
+            raise ValueError(
+                f"band 'wilson' needs a success-rate column with its episode count, got {y!r} "
+                f"(allowed: teacher_success_rate or student_success_rate)"
+            )
+        data = rows[[x, y, episodes]].dropna()
+        data = data.assign(k=data[y] * data[episodes]).groupby(x)[["k", episodes]].sum()
+        out = []
+        for k, n in zip(data["k"], data[episodes], strict=True):
+            low, high = wilson_interval(int(round(k)), int(n))
+            out.append((k / n if n else float("nan"), low, high))
+        return pd.DataFrame(out, index=data.index, columns=["centre", "low", "high"])
+    stats = rows.groupby(x)[y]
+    if kind == "quantile":
+        centre, low, high = stats.median(), stats.quantile(0.25), stats.quantile(0.75)
+    else:
+        table = mean_std(rows, y, x)
+        centre = table["mean"]
+        spread = {
+            "sem": table["std"] / np.sqrt(table["n"].clip(lower=1)),
+            "std": table["std"],
+            "none": 0.0 * table["std"],
+        }[kind]
+        low, high = centre - spread, centre + spread
+    if limits is None:
+        limits = (rows[y].min(), rows[y].max())
+    low, high = low.clip(lower=limits[0], upper=limits[1]), high.clip(limits[0], limits[1])
+    return pd.DataFrame({"centre": centre, "low": low, "high": high})
+
+
+_BAND_WORDS = {
+    "sem": "mean ± standard error over seeds",
+    "quantile": "median and 25th–75th percentiles over seeds",
+    "std": "mean ± std over seeds",
+    "wilson": "share of episodes, Wilson 95 % interval",
+    "none": "mean over seeds",
+}
 
 
 def learning_curves(
@@ -127,24 +253,31 @@ def learning_curves(
     colours: Mapping[str, str] | None = None,
     linestyles: Mapping[str, str] | None = None,
     labels: Mapping[str, str] | None = None,
-    title: str = "Learning curves (shaded: mean ± std over seeds)",
+    title: str | None = None,
     xlabel: str | None = None,
     ylabel: str = "mean episode return",
     smooth: int = 1,
+    band_kind: str = "sem",
+    limits: tuple[float | None, float | None] | None = None,
 ) -> Axes:
     """Curves of ``y`` against ``x`` from a long table with one row per seed and ``x``.
 
     Args:
         data: e.g. columns ``epoch, seed, method, teacher_return, student_return``;
             the rows of one ``group`` value and one ``x`` (one per seed) are
-            averaged, and mean ± std is shaded.
-        y: the column(s) to draw. With several, each column keeps its colour
-            (Teacher blue for ``teacher_*``, Student red for ``student_*``) and
-            the groups differ by line style; with one, each group gets a colour.
-        group: the column that tells the curves apart (None: one curve per column).
+            summarised by :func:`band` (``band_kind``, ``limits``).
+        y: the column(s) to draw.
+        group: the column that tells the curves apart (None: one curve per
+            column). Grouped by ``method``, each method has its colour
+            (:data:`METHOD_COLOURS`) and name (:data:`METHOD_NAMES`) and, with
+            several columns, the Teacher's curve is solid and the Student's
+            dashed; ungrouped, a ``teacher_*`` column is Teacher blue and a
+            ``student_*`` one Student red.
         colours, linestyles, labels: by group value or column name, overriding
             the defaults; with several columns a curve's label is
-            ``"<group label>: <column label>"``.
+            ``"<group label>, <column label>"``, the column in words
+            (:data:`COLUMN_NAMES`).
+        title: default: the band's meaning, e.g. "mean ± standard error over seeds".
         smooth: each run's curve is first replaced by its trailing moving
             average over this many rows (fewer at the start), then averaged
             over seeds; a run is a distinct value of whichever of ``run``,
@@ -154,6 +287,7 @@ def learning_curves(
     ax = _axes(ax)
     columns = [y] if isinstance(y, str) else list(y)
     smooth = checks.integer("smooth", smooth, minimum=1)
+    band_kind = checks.one_of("band_kind", band_kind, BANDS)
     if smooth > 1:
         keys = ("run", "experiment", "method", "variant", "seed", group)
         runs = list(dict.fromkeys(k for k in keys if k is not None and k in data))
@@ -165,24 +299,47 @@ def learning_curves(
             data.loc[ordered.index, c] = means[c].to_numpy()
     groups = [(None, data)] if group is None else list(data.groupby(group, sort=False))
     colours, linestyles, labels = dict(colours or {}), dict(linestyles or {}), dict(labels or {})
+    by_method = group == "method"
     for g, (name, rows) in enumerate(groups):
         for c, column in enumerate(columns):
             key = column if name is None else name
+            group_colour = METHOD_COLOURS.get(name) if by_method else None
+            group_label = labels.get(name, method_name(name) if by_method else name)
             if len(columns) > 1:
-                colour = colours.get(column) or _default_colour(column) or OTHERS[c % len(OTHERS)]
-                ls = linestyles.get(key, _LINESTYLES[g % len(_LINESTYLES)])
+                colour = (
+                    colours.get(key)
+                    or group_colour
+                    or colours.get(column)
+                    or _default_colour(column)
+                    or OTHERS[c % len(OTHERS)]
+                )
+                fallback = _agent_linestyle(column, c) if group_colour else _LINESTYLES[g % 4]
+                ls = linestyles.get(key, linestyles.get(column, fallback))
             else:
-                colour = colours.get(key) or _default_colour(column) or OTHERS[g % len(OTHERS)]
+                colour = (
+                    colours.get(key)
+                    or group_colour
+                    or _default_colour(column)
+                    or OTHERS[g % len(OTHERS)]
+                )
                 ls = linestyles.get(key, "-")
-            if len(columns) == 1 or name is None:
-                label = labels.get(key, key)
+            if name is None:
+                label = labels.get(column, column_name(column))
+            elif len(columns) == 1:
+                label = group_label
             else:
-                label = f"{labels.get(name, name)}: {labels.get(column, column)}"
-            stats = mean_std(rows, column, x)
-            ax.plot(stats.index, stats["mean"], color=colour, ls=ls, lw=2, label=label)
-            low, high = stats["mean"] - stats["std"], stats["mean"] + stats["std"]
-            ax.fill_between(stats.index, low, high, color=colour, alpha=0.15, lw=0)
-    ax.set(title=title, xlabel=xlabel or x.replace("_", " "), ylabel=ylabel)
+                label = f"{group_label}, {labels.get(column, column_name(column))}"
+            if rows[column].notna().sum() == 0:
+                continue
+            stats = band(rows, column, x, band_kind, limits)
+            ax.plot(stats.index, stats["centre"], color=colour, ls=ls, lw=2, label=label)
+            if band_kind != "none":
+                ax.fill_between(
+                    stats.index, stats["low"], stats["high"], color=colour, alpha=0.15, lw=0
+                )
+    if title is None:
+        title = f"Learning curves ({_BAND_WORDS[band_kind]})"
+    ax.set(title=title, xlabel=xlabel or column_name(x), ylabel=ylabel)
     ax.legend()
     return ax
 

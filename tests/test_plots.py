@@ -44,6 +44,7 @@ def assert_labelled(ax) -> None:
 
 def test_colours_are_the_books():
     assert plots.TEACHER == "#1f77b4" and plots.STUDENT == "#d62728"
+    assert not {plots.TEACHER, plots.STUDENT} & set(plots.METHOD_COLOURS.values())
     assert plots.TEACHER not in plots.OTHERS and plots.STUDENT not in plots.OTHERS
 
 
@@ -82,19 +83,77 @@ def test_learning_curves_lines_and_bands():
     ax = plots.learning_curves(tiny_runs())
     assert_labelled(ax)
     assert len(ax.get_lines()) == 4  # 2 methods x Teacher and Student
-    ours_teacher = ax.get_lines()[0]
+    ours_teacher, ours_student, surprise_teacher, _ = ax.get_lines()
     np.testing.assert_allclose(ours_teacher.get_ydata(), [0.0, 25.0, 75.0])
-    assert to_hex(ours_teacher.get_color()) == plots.TEACHER
-    assert to_hex(ax.get_lines()[1].get_color()) == plots.STUDENT
-    assert ax.get_lines()[2].get_linestyle() != ours_teacher.get_linestyle()
-    # The first band is mean -/+ std of the Teacher's return of "ours".
+    # One colour per method; the Teacher solid, the Student dashed.
+    assert to_hex(ours_teacher.get_color()) == plots.METHOD_COLOURS["ours"].lower()
+    assert to_hex(ours_student.get_color()) == plots.METHOD_COLOURS["ours"].lower()
+    assert to_hex(surprise_teacher.get_color()) == plots.METHOD_COLOURS["surprise"].lower()
+    assert ours_teacher.get_linestyle() == "-" and ours_student.get_linestyle() == "--"
+    # The first band is mean -/+ standard error (std / sqrt(2) for two seeds).
     band = ax.collections[0].get_paths()[0].vertices
-    half = 50 / np.sqrt(2)
-    for x, (mean, std) in enumerate([(0.0, 0.0), (25.0, half), (75.0, half)]):
+    sem = 50 / np.sqrt(2) / np.sqrt(2)
+    for x, (mean, half) in enumerate([(0.0, 0.0), (25.0, sem), (75.0, sem)]):
         at_x = band[np.isclose(band[:, 0], x), 1]
-        np.testing.assert_allclose(sorted({*at_x.round(9)}), sorted({mean - std, mean + std}))
+        want = sorted({round(mean - half, 9), round(mean + half, 9)})
+        np.testing.assert_allclose(sorted({*at_x.round(9)}), want, atol=1e-9)
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert "ours: teacher_return" in labels
+    assert labels[:2] == [
+        "balancing Teacher, Teacher's return",
+        "balancing Teacher, Student's return",
+    ]
+    assert not any("_" in label for label in labels)  # words, never column names
+    assert "standard error" in ax.get_title()
+
+
+def test_bands_stay_inside_the_returns_range():
+    """A 0/100 return: mean ± std would dip below 0; every band is clipped to [0, 100]."""
+    runs = pd.DataFrame(
+        {
+            "epoch": [0, 0, 0, 1, 1, 1],
+            "seed": [0, 1, 2] * 2,
+            "teacher_return": [0.0, 0.0, 100.0, 100.0, 100.0, 0.0],
+        }
+    )
+    std = plots.band(runs, "teacher_return", kind="std")
+    assert std["low"].min() == 0.0 and std["high"].max() == 100.0
+    raw = plots.mean_std(runs, "teacher_return")
+    assert (raw["mean"] - raw["std"]).min() < 0  # what the clip prevents
+    quantile = plots.band(runs, "teacher_return", kind="quantile")
+    np.testing.assert_allclose(quantile["centre"], [0.0, 100.0])
+    np.testing.assert_allclose(quantile["low"], [0.0, 50.0])
+    with pytest.raises(ValueError, match="band must be one of"):
+        plots.band(runs, "teacher_return", kind="minmax")
+
+
+def test_wilson_band_pools_the_episodes_of_all_seeds():
+    from surprise_lib.analysis import wilson_interval
+
+    runs = pd.DataFrame(
+        {
+            "epoch": [0, 0],
+            "seed": [0, 1],
+            "teacher_success_rate": [0.5, 1.0],
+            "teacher_episodes": [2, 2],
+        }
+    )
+    wilson = plots.band(runs, "teacher_success_rate", kind="wilson")
+    assert wilson["centre"].iloc[0] == pytest.approx(0.75)  # 3 of 4 episodes
+    low, high = wilson_interval(3, 4)
+    assert (wilson["low"].iloc[0], wilson["high"].iloc[0]) == pytest.approx((low, high))
+    with pytest.raises(ValueError, match="needs a success-rate column.*'teacher_return'"):
+        plots.band(runs.assign(teacher_return=0.0), "teacher_return", kind="wilson")
+
+
+def test_one_name_and_one_distinct_colour_per_method():
+    from surprise_lib.config import METHODS
+
+    assert set(plots.METHOD_NAMES) == set(plots.METHOD_COLOURS) == set(METHODS)
+    assert len(set(plots.METHOD_COLOURS.values())) == len(METHODS)
+    assert len(set(plots.METHOD_NAMES.values())) == len(METHODS)
+    assert plots.method_name("ours") == "balancing Teacher"
+    assert plots.column_name("student_return") == "Student's return"
+    assert plots.column_name("value_loss") == "value loss"
 
 
 def test_learning_curves_smooth_each_run_before_averaging():
@@ -106,7 +165,7 @@ def test_learning_curves_smooth_each_run_before_averaging():
     shuffled = tiny_runs().sample(frac=1.0, random_state=0)
     again = plots.learning_curves(shuffled, "teacher_return", smooth=2)
     by_label = {line.get_label(): line for line in again.get_lines()}
-    np.testing.assert_allclose(by_label["ours"].get_ydata(), [0.0, 12.5, 50.0])
+    np.testing.assert_allclose(by_label["balancing Teacher"].get_ydata(), [0.0, 12.5, 50.0])
     with pytest.raises(ValueError, match="smooth"):
         plots.learning_curves(tiny_runs(), smooth=0)
 
@@ -117,7 +176,10 @@ def test_learning_curves_one_column_colours_groups():
                                labels={"ours": "balancing"})  # fmt: skip
     assert_labelled(ax)
     assert [to_hex(line.get_color()) for line in ax.get_lines()] == list(colours.values())
-    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["balancing", "surprise"]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == [
+        "balancing",
+        "surprise maximisation",
+    ]
     np.testing.assert_allclose(ax.get_lines()[1].get_ydata(), [10.0, 35.0, 85.0])
 
 
