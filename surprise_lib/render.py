@@ -12,10 +12,13 @@ environments' own drawing; :func:`animate` turns frames into an animated
 WebP or GIF (Pillow) that a page embeds as a data URI, so it plays offline.
 :func:`side_by_side` puts a Teacher beside its Student, each labelled.
 
-Rollouts are deterministic: the Gaussian policy's mean action (clipped to the
-action bounds, as the environment would) and the categorical policy's most
-likely action, so an animation shows what the policy prefers rather than one
-random draw of its exploration noise.
+Rollouts are deterministic by default: the Gaussian policy's mean action
+(clipped to the action bounds, as the environment would) and the categorical
+policy's most likely action, so an animation shows what the policy prefers
+rather than one random draw of its exploration noise. With
+``deterministic=False`` each action is drawn from the policy, as in training,
+from a generator seeded by the episode's seed: the same draws as
+:func:`surprise_lib.analysis.replay` with that seed.
 
 Runs made before the runner kept final policies can get them back with
 :func:`restore_final_policies`: it trains the run again from its
@@ -179,6 +182,9 @@ class Episode:
     #: The step count and the return so far at each kept frame.
     frame_steps: list[int] = field(default_factory=list)
     frame_returns: list[float] = field(default_factory=list)
+    #: The action applied at every step (its first component), as in
+    #: :func:`surprise_lib.analysis.replay`'s ``action`` column.
+    actions: list[float] = field(default_factory=list)
 
 
 def _size(name: str, value: Any, low: int = 1) -> int:
@@ -196,8 +202,9 @@ def rollout(
     max_steps: int | None = None,
     frame_every: int = 2,
     width: int = 320,
+    deterministic: bool = True,
 ) -> Episode:
-    """One deterministic episode of ``policy`` (a saved policy network, see
+    """One episode of ``policy`` (a saved policy network, see
     :func:`load_policy`, or a function ``obs -> action``) in
     ``gym.make(env_id, **env_kwargs)``, rendered as ``rgb_array`` frames.
 
@@ -209,12 +216,17 @@ def rollout(
             step's frame is always kept).
         width: frames are scaled to this width in pixels, the height in
             proportion (MuJoCo renders at that size directly).
+        deterministic: True takes the policy's mean or most likely action;
+            False draws each action from the policy, as in training, with a
+            generator seeded by ``seed`` (some policies, such as MountainCar's
+            bang-bang Teachers, reach the goal only with their noise).
     """
     import gymnasium as gym
+    import torch
     from PIL import Image
 
     from surprise_lib.envs import HALFCHEETAH
-    from surprise_lib.rollout import env_action
+    from surprise_lib.rollout import action_sampler, env_action
 
     frame_every = _size("frame_every", frame_every)
     width = _size("width", width, 16)
@@ -225,7 +237,11 @@ def rollout(
     if env_id == HALFCHEETAH:
         make.update(width=width, height=width * 3 // 4)
     env = gym.make(env_id, **make)
-    act = _deterministic(policy)
+    if deterministic or not isinstance(policy, torch.nn.Module):
+        act = _deterministic(policy)
+    else:
+        draw = action_sampler(policy, np.random.default_rng(seed))
+        act = lambda obs: draw(obs[None])[0]  # noqa: E731
 
     def frame() -> np.ndarray:
         image = np.asarray(env.render())
@@ -237,11 +253,11 @@ def rollout(
     try:
         obs, _ = env.reset(seed=seed)
         frames, steps, total, terminated, done = [frame()], 0, 0.0, False, False
-        frame_steps, frame_returns = [0], [0.0]
+        frame_steps, frame_returns, actions = [0], [0.0], []
         while not done and (max_steps is None or steps < max_steps):
-            obs, reward, terminated, truncated, _ = env.step(
-                env_action(act(obs.astype(np.float32)), env.action_space)
-            )
+            action = env_action(act(obs.astype(np.float32)), env.action_space)
+            actions.append(float(np.ravel(action)[0]))
+            obs, reward, terminated, truncated, _ = env.step(action)
             steps, total, done = steps + 1, total + float(reward), terminated or truncated
             last = done or (max_steps is not None and steps >= max_steps)
             if steps % frame_every == 0 or last:
@@ -250,7 +266,9 @@ def rollout(
                 frame_returns.append(total)
     finally:
         env.close()
-    return Episode(frames, steps, total, bool(terminated), kwargs, frame_steps, frame_returns)
+    return Episode(
+        frames, steps, total, bool(terminated), kwargs, frame_steps, frame_returns, actions
+    )
 
 
 @dataclass
@@ -439,6 +457,7 @@ def side_by_side(
     format: str = "webp",
     quality: int = 60,
     labels: tuple[str, str] | None = None,
+    deterministic: bool = True,
 ) -> Animation:
     """The run's trained Teacher, in its environment, beside its Student, in
     the Student's, from the same start (``seed``), as :func:`panels`.
@@ -482,6 +501,7 @@ def watch(
     fps: float = 25.0,
     format: str = "webp",
     quality: int = 60,
+    deterministic: bool = True,
 ) -> Animation:
     """One saved agent of ``run_dir`` (:func:`load_policy`) for one episode in
     its own environment (or in ``env_kwargs``, to set it somewhere else),
@@ -497,6 +517,7 @@ def watch(
         max_steps=max_steps,
         frame_every=frame_every,
         width=width,
+        deterministic=deterministic,
     )
     if label is None:
         label = TEACHER_NAMES.get(config.method, "Teacher") if agent == "teacher" else "Student"

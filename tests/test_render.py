@@ -184,3 +184,34 @@ def test_saved_runs_lists_folders_with_both_final_policies(tmp_path):
     teachers = render.saved_runs(tmp_path, "x", "ours", "default", agents=("teacher",))
     assert [p.name for p in teachers] == ["seed0", "seed1", "seed2"]
     assert render.saved_runs(tmp_path, "missing") == []
+
+
+def test_sampled_rollout_draws_what_analysis_replay_draws(cartpole_run):
+    """deterministic=False: the same actions as a replay of the same snapshot and seed."""
+    from surprise_lib import analysis, results
+    from surprise_lib.policies import make_policy
+
+    cfg = results.read_config(cartpole_run)
+    import gymnasium as gym
+
+    env = gym.make(cfg.env_id)
+    torch.manual_seed(0)
+    policy = make_policy(env.observation_space, env.action_space, cfg.teacher.policy_hidden)
+    torch.save(policy.state_dict(), cartpole_run / "policies" / "teacher_epoch3.pt")
+    (replayed,) = analysis.replay(cartpole_run, 3, seed=5)
+    loaded, _ = render.load_policy(cartpole_run, "teacher", epoch=3)
+    episode = render.rollout(
+        loaded,
+        cfg.env_id,
+        cfg.teacher_env_kwargs,
+        seed=5,
+        frame_every=50,
+        width=32,
+        deterministic=False,
+    )
+    assert episode.actions == replayed.action.tolist()
+    assert episode.total_reward == replayed.reward.sum()
+    greedy = render.rollout(
+        loaded, cfg.env_id, cfg.teacher_env_kwargs, seed=5, frame_every=50, width=32
+    )
+    assert greedy.actions != episode.actions  # the most likely action, not a draw
