@@ -120,7 +120,7 @@ _RC = {
     "axes.grid": True,
     "grid.alpha": 0.3,
     "axes.titlesize": "medium",
-    "legend.fontsize": "small",
+    "legend.fontsize": 10,
     "legend.framealpha": 0.8,
 }
 _LINESTYLES = ("-", "--", ":", "-.")
@@ -191,31 +191,21 @@ def band(
 
     ``kind``: ``"sem"`` mean ± one standard error (std / sqrt(n));
     ``"quantile"`` the median and the 25th to 75th percentiles; ``"std"`` mean
-    ± one standard deviation; ``"wilson"`` for a success rate ``y`` (a share in
-    [0, 1], such as ``teacher_success_rate``): the share of all episodes at
-    each ``x`` that succeeded, pooled over seeds, weighted by the episode
-    column (``teacher_episodes`` for ``teacher_success_rate``), with its
-    Wilson 95 % interval; ``"none"`` the mean alone. The band is clipped to
-    ``limits`` (default: the smallest and largest value of ``y`` in ``rows``,
-    so a 0/100 return never shows a band below 0 or above 100).
+    ± one standard deviation; ``"wilson"`` for a task that is either solved
+    or not (MountainCar's 0 or 100): the share of rows (seeds) at each ``x``
+    whose ``y`` is above 0, with its Wilson 95 % interval; ``"none"`` the mean
+    alone. The band is clipped to ``limits`` (default: the smallest and
+    largest value of ``y`` in ``rows``, so a 0/100 return never shows a band
+    below 0 or above 100).
     """
     kind = checks.one_of("band", kind, BANDS)
     if kind == "wilson":
         from surprise_lib.analysis import wilson_interval
 
-        episodes = y.replace("success_rate", "episodes")
-        if episodes == y or episodes not in rows:
-            raise ValueError(
-                f"band 'wilson' needs a success-rate column with its episode count, got {y!r} "
-                f"(allowed: teacher_success_rate or student_success_rate)"
-            )
-        data = rows[[x, y, episodes]].dropna()
-        data = data.assign(k=data[y] * data[episodes]).groupby(x)[["k", episodes]].sum()
-        out = []
-        for k, n in zip(data["k"], data[episodes], strict=True):
-            low, high = wilson_interval(int(round(k)), int(n))
-            out.append((k / n if n else float("nan"), low, high))
-        return pd.DataFrame(out, index=data.index, columns=["centre", "low", "high"])
+        data = rows[[x, y]].dropna()
+        hits = (data[y] > 0).groupby(data[x]).agg(["sum", "size"])
+        out = [(k / n, *wilson_interval(int(k), int(n))) for k, n in hits.to_numpy()]
+        return pd.DataFrame(out, index=hits.index, columns=["centre", "low", "high"])
     stats = rows.groupby(x)[y]
     if kind == "quantile":
         centre, low, high = stats.median(), stats.quantile(0.25), stats.quantile(0.75)
@@ -238,7 +228,7 @@ _BAND_WORDS = {
     "sem": "mean ± standard error over seeds",
     "quantile": "median and 25th–75th percentiles over seeds",
     "std": "mean ± std over seeds",
-    "wilson": "share of episodes, Wilson 95 % interval",
+    "wilson": "share of seeds, Wilson 95 % interval",
     "none": "mean over seeds",
 }
 

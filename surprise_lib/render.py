@@ -276,14 +276,21 @@ class Animation:
     """An encoded animation; shows itself in a notebook (``_repr_html_``) as an
     ``<img>`` with a data URI, so a built page plays it offline."""
 
-    data: bytes
+    data: bytes = field(repr=False)
     format: str
     width: int
     height: int
     n_frames: int
     fps: float
-    alt: str
+    alt: str = field(repr=False)
     episodes: list[Episode] = field(default_factory=list, repr=False)
+
+    def __repr__(self) -> str:
+        # A notebook stores this beside the HTML: keep it one short line.
+        return (
+            f"<{self.format} animation, {self.width} x {self.height} px, "
+            f"{self.n_frames} frames, {len(self.data) / 1000:.0f} kB>"
+        )
 
     @property
     def mime(self) -> str:

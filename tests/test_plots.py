@@ -126,23 +126,20 @@ def test_bands_stay_inside_the_returns_range():
         plots.band(runs, "teacher_return", kind="minmax")
 
 
-def test_wilson_band_pools_the_episodes_of_all_seeds():
+def test_wilson_band_counts_the_seeds_that_succeed():
     from surprise_lib.analysis import wilson_interval
 
     runs = pd.DataFrame(
         {
-            "epoch": [0, 0],
-            "seed": [0, 1],
-            "teacher_success_rate": [0.5, 1.0],
-            "teacher_episodes": [2, 2],
+            "epoch": [0, 0, 0, 0, 1, 1, 1, 1],
+            "seed": [0, 1, 2, 3] * 2,
+            "teacher_return": [0.0, 100.0, 100.0, 100.0, 0.0, 0.0, 0.0, 100.0],
         }
     )
-    wilson = plots.band(runs, "teacher_success_rate", kind="wilson")
-    assert wilson["centre"].iloc[0] == pytest.approx(0.75)  # 3 of 4 episodes
-    low, high = wilson_interval(3, 4)
-    assert (wilson["low"].iloc[0], wilson["high"].iloc[0]) == pytest.approx((low, high))
-    with pytest.raises(ValueError, match="needs a success-rate column.*'teacher_return'"):
-        plots.band(runs.assign(teacher_return=0.0), "teacher_return", kind="wilson")
+    wilson = plots.band(runs, "teacher_return", kind="wilson")
+    np.testing.assert_allclose(wilson["centre"], [0.75, 0.25])  # 3 of 4 seeds, then 1 of 4
+    assert (wilson["low"].iloc[0], wilson["high"].iloc[0]) == pytest.approx(wilson_interval(3, 4))
+    assert (wilson["low"] >= 0).all() and (wilson["high"] <= 1).all()
 
 
 def test_one_name_and_one_distinct_colour_per_method():

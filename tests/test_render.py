@@ -215,3 +215,9 @@ def test_sampled_rollout_draws_what_analysis_replay_draws(cartpole_run):
         loaded, cfg.env_id, cfg.teacher_env_kwargs, seed=5, frame_every=50, width=32
     )
     assert greedy.actions != episode.actions  # the most likely action, not a draw
+
+
+def test_an_animation_is_stored_once_in_a_notebook():
+    """The text a notebook keeps beside the HTML is one short line, not the bytes."""
+    anim = render.animate([np.zeros((8, 8, 3), np.uint8)] * 2)
+    assert repr(anim) == f"<webp animation, 8 x 8 px, 2 frames, {len(anim.data) / 1000:.0f} kB>"
