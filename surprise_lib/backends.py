@@ -69,17 +69,21 @@ def ray_tasks(execute, pending, out, options, workers, address, sent_files) -> I
     local Ray with ``workers`` CPUs (None: this machine's cores); yields
     ``(spec, outcome, error)``. Each task gets ``sent_files(spec, out, options)``,
     the driver's copy of its run folder when ``options.gather`` asks for it."""
+    import logging
+
     import ray
 
     env = {k: "1" for k in THREAD_VARIABLES}
+    # The workers' output stays on the workers; Ray's own INFO lines stay quiet.
+    quiet = {"log_to_driver": False, "logging_level": logging.WARNING}
     if address:
-        ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
+        ray.init(address=address, runtime_env={"env_vars": env}, **quiet)
     else:
         ray.init(
             num_cpus=workers or os.cpu_count() or 1,
             runtime_env={"env_vars": env},
-            log_to_driver=False,
             include_dashboard=False,
+            **quiet,
         )
     try:
         task = ray.remote(num_cpus=1)(execute)
