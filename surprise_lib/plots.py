@@ -16,7 +16,7 @@ same blue and the Student the same red on every page:
 - :func:`learning_curves`: returns (or any column) against epochs, the mean
   over seeds as a line and a band that fits the quantity (a standard error
   or quantiles, clipped to the quantity's range; a Wilson interval for a
-  success rate; the old mean ± std on request);
+  success rate; the old mean ± std on request; see :mod:`surprise_lib.bands`);
 - :func:`phase_portrait`: MountainCar states in the (position, velocity)
   plane, coloured by the force applied there (or by any other value);
 - :func:`state_map` and :func:`surprise_map`: a value over a grid of
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import matplotlib as mpl
 import matplotlib.pyplot as plt
@@ -41,8 +42,10 @@ from matplotlib.colors import LogNorm, Normalize
 
 from surprise_lib import checks
 
+# mean_std is named here too: the chapters call plots.mean_std.
+from surprise_lib.bands import BAND_WORDS, BANDS, band, mean_std, smooth_runs
+
 __all__ = [
-    "BANDS",
     "COLUMN_NAMES",
     "GOAL",
     "METHOD_COLOURS",
@@ -53,7 +56,6 @@ __all__ = [
     "STUDENT",
     "TEACHER",
     "VELOCITY",
-    "band",
     "column_name",
     "learning_curves",
     "mean_std",
@@ -107,8 +109,6 @@ COLUMN_NAMES = {
 }
 #: The agents' line styles when one figure shows both.
 AGENT_LINESTYLES = {"teacher": "-", "student": "--"}
-#: The bands :func:`learning_curves` can draw.
-BANDS = ("sem", "quantile", "std", "wilson", "none")
 
 #: MountainCar's state space and its flag (gymnasium's limits).
 POSITION = (-1.2, 0.6)
@@ -145,17 +145,6 @@ def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.5, 3.6)) -> Axes:
     return ax if ax is not None else plt.subplots(figsize=figsize)[1]
 
 
-def mean_std(data: pd.DataFrame, y: str, x: str = "epoch") -> pd.DataFrame:
-    """Mean and standard deviation of ``y`` over the rows sharing each ``x``.
-
-    The table that :func:`learning_curves` draws: index ``x``, columns
-    ``mean``, ``std`` (pandas' sample standard deviation, 0 where a single
-    seed is present) and ``n``, the number of non-missing values.
-    """
-    stats = data.groupby(x)[y].agg(["mean", "std", "count"])
-    return stats.rename(columns={"count": "n"}).fillna({"std": 0.0})
-
-
 def method_name(method: str) -> str:
     """The book's name of ``method`` (:data:`METHOD_NAMES`), else ``method`` itself."""
     return METHOD_NAMES.get(method, method)
@@ -177,60 +166,6 @@ def _default_colour(column: str) -> str | None:
 def _agent_linestyle(column: str, index: int) -> str:
     agent = column.split("_")[0]
     return AGENT_LINESTYLES.get(agent, _LINESTYLES[index % len(_LINESTYLES)])
-
-
-def band(
-    rows: pd.DataFrame,
-    y: str,
-    x: str = "epoch",
-    kind: str = "sem",
-    limits: tuple[float | None, float | None] | None = None,
-) -> pd.DataFrame:
-    """The line and band :func:`learning_curves` draws for ``y`` over the rows
-    sharing each ``x``: index ``x``, columns ``centre``, ``low``, ``high``.
-
-    ``kind``: ``"sem"`` mean ± one standard error (std / sqrt(n));
-    ``"quantile"`` the median and the 25th to 75th percentiles; ``"std"`` mean
-    ± one standard deviation; ``"wilson"`` for a task that is either solved
-    or not (MountainCar's 0 or 100): the share of rows (seeds) at each ``x``
-    whose ``y`` is above 0, with its Wilson 95 % interval; ``"none"`` the mean
-    alone. The band is clipped to ``limits`` (default: the smallest and
-    largest value of ``y`` in ``rows``, so a 0/100 return never shows a band
-    below 0 or above 100).
-    """
-    kind = checks.one_of("band", kind, BANDS)
-    if kind == "wilson":
-        from surprise_lib.analysis import wilson_interval
-
-        data = rows[[x, y]].dropna()
-        hits = (data[y] > 0).groupby(data[x]).agg(["sum", "size"])
-        out = [(k / n, *wilson_interval(int(k), int(n))) for k, n in hits.to_numpy()]
-        return pd.DataFrame(out, index=hits.index, columns=["centre", "low", "high"])
-    stats = rows.groupby(x)[y]
-    if kind == "quantile":
-        centre, low, high = stats.median(), stats.quantile(0.25), stats.quantile(0.75)
-    else:
-        table = mean_std(rows, y, x)
-        centre = table["mean"]
-        spread = {
-            "sem": table["std"] / np.sqrt(table["n"].clip(lower=1)),
-            "std": table["std"],
-            "none": 0.0 * table["std"],
-        }[kind]
-        low, high = centre - spread, centre + spread
-    if limits is None:
-        limits = (rows[y].min(), rows[y].max())
-    low, high = low.clip(lower=limits[0], upper=limits[1]), high.clip(limits[0], limits[1])
-    return pd.DataFrame({"centre": centre, "low": low, "high": high})
-
-
-_BAND_WORDS = {
-    "sem": "mean ± standard error over seeds",
-    "quantile": "median and 25th–75th percentiles over seeds",
-    "std": "mean ± std over seeds",
-    "wilson": "share of seeds, Wilson 95 % interval",
-    "none": "mean over seeds",
-}
 
 
 def learning_curves(
@@ -255,7 +190,7 @@ def learning_curves(
     Args:
         data: e.g. columns ``epoch, seed, method, teacher_return, student_return``;
             the rows of one ``group`` value and one ``x`` (one per seed) are
-            summarised by :func:`band` (``band_kind``, ``limits``).
+            summarised by :func:`~surprise_lib.bands.band` (``band_kind``, ``limits``).
         y: the column(s) to draw.
         group: the column that tells the curves apart (None: one curve per
             column). Grouped by ``method``, each method has its colour
@@ -270,68 +205,74 @@ def learning_curves(
         title: default: the band's meaning, e.g. "mean ± standard error over seeds".
         smooth: each run's curve is first replaced by its trailing moving
             average over this many rows (fewer at the start), then averaged
-            over seeds; a run is a distinct value of whichever of ``run``,
-            ``experiment``, ``method``, ``variant`` and ``seed`` the table has
-            (and of ``group``). 1: no smoothing.
+            over seeds (:func:`~surprise_lib.bands.smooth_runs` says what a
+            run is). 1: no smoothing.
     """
     ax = _axes(ax)
     columns = [y] if isinstance(y, str) else list(y)
     smooth = checks.integer("smooth", smooth, minimum=1)
     band_kind = checks.one_of("band_kind", band_kind, BANDS)
     if smooth > 1:
-        keys = ("run", "experiment", "method", "variant", "seed", group)
-        runs = list(dict.fromkeys(k for k in keys if k is not None and k in data))
-        data = data.reset_index(drop=True)  # the rows keep their order, hence the groups'
-        ordered = data.sort_values([*runs, x])
-        window = ordered.groupby(runs, sort=False)[columns].rolling(smooth, min_periods=1)
-        means = window.mean()
-        for c in columns:
-            data.loc[ordered.index, c] = means[c].to_numpy()
+        data = smooth_runs(data, columns, smooth, x=x, group=group)
     groups = [(None, data)] if group is None else list(data.groupby(group, sort=False))
-    colours, linestyles, labels = dict(colours or {}), dict(linestyles or {}), dict(labels or {})
-    by_method = group == "method"
+    how = _Choices(
+        colours or {}, linestyles or {}, labels or {}, group == "method", len(columns) > 1
+    )
     for g, (name, rows) in enumerate(groups):
         for c, column in enumerate(columns):
-            key = column if name is None else name
-            group_colour = METHOD_COLOURS.get(name) if by_method else None
-            group_label = labels.get(name, method_name(name) if by_method else name)
-            if len(columns) > 1:
-                colour = (
-                    colours.get(key)
-                    or group_colour
-                    or colours.get(column)
-                    or _default_colour(column)
-                    or OTHERS[c % len(OTHERS)]
-                )
-                fallback = _agent_linestyle(column, c) if group_colour else _LINESTYLES[g % 4]
-                ls = linestyles.get(key, linestyles.get(column, fallback))
-            else:
-                colour = (
-                    colours.get(key)
-                    or group_colour
-                    or _default_colour(column)
-                    or OTHERS[g % len(OTHERS)]
-                )
-                ls = linestyles.get(key, "-")
-            if name is None:
-                label = labels.get(column, column_name(column))
-            elif len(columns) == 1:
-                label = group_label
-            else:
-                label = f"{group_label}, {labels.get(column, column_name(column))}"
-            if rows[column].notna().sum() == 0:
-                continue
-            stats = band(rows, column, x, band_kind, limits)
-            ax.plot(stats.index, stats["centre"], color=colour, ls=ls, lw=2, label=label)
-            if band_kind != "none":
-                ax.fill_between(
-                    stats.index, stats["low"], stats["high"], color=colour, alpha=0.15, lw=0
-                )
-    if title is None:
-        title = f"Learning curves ({_BAND_WORDS[band_kind]})"
+            # A column no seed of this group has would draw an empty line.
+            if rows[column].notna().any():
+                stats = band(rows, column, x, band_kind, limits)
+                _draw_band(ax, stats, band_kind != "none", *_curve_look(how, name, column, g, c))
+    title = f"Learning curves ({BAND_WORDS[band_kind]})" if title is None else title
     ax.set(title=title, xlabel=xlabel or column_name(x), ylabel=ylabel)
     ax.legend()
     return ax
+
+
+def _draw_band(
+    ax: Axes, stats: pd.DataFrame, shaded: bool, colour: str, ls: str, label: str
+) -> None:
+    """A :func:`~surprise_lib.bands.band` table's centre line, and its band shaded."""
+    ax.plot(stats.index, stats["centre"], color=colour, ls=ls, lw=2, label=label)
+    if shaded:
+        ax.fill_between(stats.index, stats["low"], stats["high"], color=colour, alpha=0.15, lw=0)
+
+
+class _Choices(NamedTuple):
+    """The caller's colours, line styles and labels (by group value or column
+    name) for :func:`learning_curves`, and the shape of its figure."""
+
+    colours: Mapping[str, str]
+    linestyles: Mapping[str, str]
+    labels: Mapping[str, str]
+    by_method: bool  # grouped by method: each method has its colour and name
+    several: bool  # more than one column per group
+
+
+def _curve_look(
+    how: _Choices, name: str | None, column: str, g: int, c: int
+) -> tuple[str, str, str]:
+    """The colour, line style and label of the curve of ``column`` in group
+    ``name`` (the ``g``-th group, the ``c``-th column): the caller's choices
+    first, then the method's colour, then the agent's, then a spare one."""
+    key = column if name is None else name
+    group_colour = METHOD_COLOURS.get(name) if how.by_method else None
+    if how.several:
+        colour = how.colours.get(key) or group_colour or how.colours.get(column)
+        colour = colour or _default_colour(column) or OTHERS[c % len(OTHERS)]
+        # Within a method's colour the agent tells its curves apart.
+        fallback = _agent_linestyle(column, c) if group_colour else _LINESTYLES[g % 4]
+        ls = how.linestyles.get(key, how.linestyles.get(column, fallback))
+    else:
+        colour = how.colours.get(key) or group_colour or _default_colour(column)
+        colour = colour or OTHERS[g % len(OTHERS)]
+        ls = how.linestyles.get(key, "-")
+    column_label = how.labels.get(column, column_name(column))
+    if name is None:
+        return colour, ls, column_label
+    group_label = how.labels.get(name, method_name(name) if how.by_method else name)
+    return colour, ls, f"{group_label}, {column_label}" if how.several else group_label
 
 
 def _state_axes(ax: Axes, title: str | None, goal: bool) -> None:

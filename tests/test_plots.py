@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 from matplotlib.colors import LogNorm, to_hex
 
-from surprise_lib import plots
+from surprise_lib import bands, plots
 
 
 @pytest.fixture(autouse=True)
@@ -115,15 +115,15 @@ def test_bands_stay_inside_the_returns_range():
             "teacher_return": [0.0, 0.0, 100.0, 100.0, 100.0, 0.0],
         }
     )
-    std = plots.band(runs, "teacher_return", kind="std")
+    std = bands.band(runs, "teacher_return", kind="std")
     assert std["low"].min() == 0.0 and std["high"].max() == 100.0
     raw = plots.mean_std(runs, "teacher_return")
     assert (raw["mean"] - raw["std"]).min() < 0  # what the clip prevents
-    quantile = plots.band(runs, "teacher_return", kind="quantile")
+    quantile = bands.band(runs, "teacher_return", kind="quantile")
     np.testing.assert_allclose(quantile["centre"], [0.0, 100.0])
     np.testing.assert_allclose(quantile["low"], [0.0, 50.0])
     with pytest.raises(ValueError, match="band must be one of"):
-        plots.band(runs, "teacher_return", kind="minmax")
+        bands.band(runs, "teacher_return", kind="minmax")
 
 
 def test_wilson_band_counts_the_seeds_that_succeed():
@@ -136,7 +136,7 @@ def test_wilson_band_counts_the_seeds_that_succeed():
             "teacher_return": [0.0, 100.0, 100.0, 100.0, 0.0, 0.0, 0.0, 100.0],
         }
     )
-    wilson = plots.band(runs, "teacher_return", kind="wilson")
+    wilson = bands.band(runs, "teacher_return", kind="wilson")
     np.testing.assert_allclose(wilson["centre"], [0.75, 0.25])  # 3 of 4 seeds, then 1 of 4
     assert (wilson["low"].iloc[0], wilson["high"].iloc[0]) == pytest.approx(wilson_interval(3, 4))
     assert (wilson["low"] >= 0).all() and (wilson["high"] <= 1).all()

@@ -12,7 +12,7 @@ import pytest
 import torch
 from PIL import Image
 
-from surprise_lib import render
+from surprise_lib import animation, render, restore
 from surprise_lib.runner import execute
 from surprise_lib.sweeps import RunSpec
 from surprise_lib.teaching import TeachingConfig
@@ -83,14 +83,14 @@ def test_animation_decodes_to_its_frames(cartpole_run):
 
 def test_gif_and_bad_arguments():
     frames = [np.full((8, 10, 3), v, np.uint8) for v in (0, 128, 255)]
-    gif = render.animate(frames, format="gif", fps=10)
+    gif = animation.animate(frames, format="gif", fps=10)
     assert Image.open(io.BytesIO(gif.data)).n_frames == 3 and gif.mime == "image/gif"
     with pytest.raises(ValueError, match="format must be one of webp, gif, got 'mp4'"):
-        render.animate(frames, format="mp4")
+        animation.animate(frames, format="mp4")
     with pytest.raises(ValueError, match="frames is empty"):
-        render.animate([])
+        animation.animate([])
     with pytest.raises(ValueError, match="one size"):
-        render.animate([frames[0], np.zeros((4, 4, 3), np.uint8)])
+        animation.animate([frames[0], np.zeros((4, 4, 3), np.uint8)])
 
 
 def test_deterministic_actions_are_the_mean_and_the_most_likely(cartpole_run):
@@ -128,7 +128,7 @@ def test_restore_writes_the_policies_the_run_ended_with(tmp_path):
     assert sorted(kept) == ["student_final.pt", "teacher_final.pt"]
     for name in kept:
         (run_dir / "policies" / name).unlink()
-    report = render.restore_final_policies(run_dir)
+    report = restore.restore_final_policies(run_dir)
     assert report["files"] == ["teacher_final.pt", "student_final.pt"]
     for name, data in kept.items():
         restored = torch.load(run_dir / "policies" / name, weights_only=True)
@@ -157,11 +157,11 @@ def test_restore_refuses_a_history_that_differs(tmp_path):
     manifest["history_sha256"] = results.sha256(text)
     (run_dir / "manifest.json").write_text(json.dumps(manifest), encoding="utf8")
     with pytest.raises(
-        render.HistoryMismatch,
+        restore.HistoryMismatch,
         match=r"epoch 1; largest difference 0\.25 in "
         r"column 'teacher_surprise'.*nothing written",
     ):
-        render.restore_final_policies(run_dir)
+        restore.restore_final_policies(run_dir)
     assert not list((run_dir / "policies").glob("*"))
 
 
@@ -219,5 +219,5 @@ def test_sampled_rollout_draws_what_analysis_replay_draws(cartpole_run):
 
 def test_an_animation_is_stored_once_in_a_notebook():
     """The text a notebook keeps beside the HTML is one short line, not the bytes."""
-    anim = render.animate([np.zeros((8, 8, 3), np.uint8)] * 2)
+    anim = animation.animate([np.zeros((8, 8, 3), np.uint8)] * 2)
     assert repr(anim) == f"<webp animation, 8 x 8 px, 2 frames, {len(anim.data) / 1000:.0f} kB>"
