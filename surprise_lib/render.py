@@ -315,6 +315,7 @@ def side_by_side(
             max_steps=max_steps,
             frame_every=frame_every,
             width=width,
+            deterministic=deterministic,
         )
         for policy, kwargs in agents
     ]

@@ -70,6 +70,30 @@ def test_the_students_tighter_track_ends_its_episode_first(cartpole_run):
     assert "2.4" in anim.alt and "3.6" in anim.alt and "Student" in anim.alt
 
 
+def test_side_by_side_samples_the_actions_when_asked(tmp_path: Path):
+    """deterministic=False reaches the rollouts: an untrained policy's sampled
+    actions differ from its most likely ones, and the same seed draws them again."""
+    import gymnasium as gym
+
+    from surprise_lib.policies import make_policy
+
+    cfg = TeachingConfig(experiment="cartpole-xlimit", method="ours", seed=0)
+    (tmp_path / "config.json").write_text(cfg.to_json(), encoding="utf8")
+    (tmp_path / "policies").mkdir()
+    env = gym.make(cfg.env_id)
+    torch.manual_seed(0)
+    for agent, hidden in [("teacher", cfg.teacher.policy_hidden),
+                          ("student", cfg.student.policy_hidden)]:  # fmt: skip
+        policy = make_policy(env.observation_space, env.action_space, hidden)
+        torch.save(policy.state_dict(), tmp_path / "policies" / f"{agent}_final.pt")
+    kwargs = dict(max_steps=40, frame_every=20, width=60)
+    steady = render.side_by_side(tmp_path, **kwargs)
+    drawn = render.side_by_side(tmp_path, deterministic=False, **kwargs)
+    again = render.side_by_side(tmp_path, deterministic=False, **kwargs)
+    assert [e.actions for e in drawn.episodes] == [e.actions for e in again.episodes]
+    assert [e.actions for e in drawn.episodes] != [e.actions for e in steady.episodes]
+
+
 def test_animation_decodes_to_its_frames(cartpole_run):
     anim = render.side_by_side(cartpole_run, max_steps=12, frame_every=3, width=100)
     image = Image.open(io.BytesIO(anim.data))
