@@ -122,28 +122,14 @@ def animate(
     durations = [step_ms] * len(images)
     durations[-1] += round(1000 * max(0.0, hold_last_s))
     buffer = io.BytesIO()
-    if format == "gif":
+    if format == "gif":  # GIF holds 256 colours at most: pick them per frame
         images = [im.quantize(64, method=Image.Quantize.MEDIANCUT) for im in images]
-        images[0].save(
-            buffer,
-            format="GIF",
-            save_all=True,
-            append_images=images[1:],
-            duration=durations,
-            loop=0,
-            optimize=True,
-        )
+        encoder = {"format": "GIF", "optimize": True}
     else:
-        images[0].save(
-            buffer,
-            format="WEBP",
-            save_all=True,
-            append_images=images[1:],
-            duration=durations,
-            loop=0,
-            quality=quality,
-            method=4,
-        )
+        encoder = {"format": "WEBP", "quality": quality, "method": 4}
+    images[0].save(
+        buffer, save_all=True, append_images=images[1:], duration=durations, loop=0, **encoder
+    )
     height, width = next(iter(shapes))[:2]
     return Animation(buffer.getvalue(), format, width, height, len(images), fps, alt)
 
