@@ -32,6 +32,7 @@ import platform
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -289,8 +290,16 @@ def orphan_dirs(root: Path) -> dict[Path, list[str]]:
     return dict(sorted(found.items()))
 
 
-def load(root: str | os.PathLike, *, include_unfinished: bool = False) -> pd.DataFrame:
-    """One long table of every finished run under ``root``.
+def load(
+    root: str | os.PathLike,
+    *,
+    include_unfinished: bool = False,
+    only: Iterable[str] | None = None,
+) -> pd.DataFrame:
+    """One long table of every finished run under ``root`` (with ``only``: of
+    the run folders it names, relative to ``root``, e.g. a sweep's
+    :meth:`~surprise_lib.sweeps.Sweep.paths`, so that a figure shows the runs of
+    its sweep and no later seeds).
 
     Each row is one epoch of one run, with the history's columns plus
     ``experiment``, ``method``, ``seed``, ``variant``, ``run`` (the folder,
@@ -313,7 +322,10 @@ def load(root: str | os.PathLike, *, include_unfinished: bool = False) -> pd.Dat
             stacklevel=2,
         )
     frames = []
+    wanted = None if only is None else {Path(p).as_posix() for p in only}
     for run_dir in run_dirs(root):
+        if wanted is not None and run_dir.relative_to(root).as_posix() not in wanted:
+            continue
         manifest = read_manifest(run_dir)
         if manifest["status"] != "done" and not include_unfinished:
             continue

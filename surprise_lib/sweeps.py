@@ -106,6 +106,10 @@ class Sweep:
     description: str = ""
     plan: Plan | None = None  # a pre-registered stopping rule (surprise_lib.sequential)
 
+    def paths(self) -> set[str]:
+        """The run folders of this sweep, relative to a results folder."""
+        return {spec.path.as_posix() for spec in self.runs()}
+
     def runs(self, seeds: tuple[int, ...] | None = None) -> list[RunSpec]:
         """Every run, configurations built and checked (``seeds`` replaces the sweep's)."""
         for name in self.experiments:

@@ -41,6 +41,7 @@ from surprise_lib.sweeps import (
     SWEEPS,
     RunSpec,
     Sweep,
+    Variant,
     load_sweep,
     sweep_from_dict,
 )
@@ -693,3 +694,14 @@ def test_a_closed_pipe_ends_quietly(tmp_path: Path) -> None:
     )
     os.close(write)
     assert done.returncode == 1 and done.stderr == "", done.stderr
+
+
+def test_load_only_the_named_run_folders(tmp_path: Path) -> None:
+    """A figure reads its sweep's runs: ``only`` leaves later seeds out."""
+    specs = [spec(seed=0), spec(seed=1)]
+    run_all(specs, tmp_path)
+    figure = Sweep("figure", ("mountaincar-power",), ("ours",), (0,), variants=(Variant("tiny"),))
+    assert figure.paths() == {specs[0].path.as_posix()}
+    table = results.load(tmp_path, only=figure.paths())
+    assert set(table.seed) == {0}
+    assert set(results.load(tmp_path).seed) == {0, 1}
