@@ -206,6 +206,7 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
     _widget_notebook(root / WIDGETS)
     # The chapters read the committed results from ../results.
     shutil.copytree(REPO / "results", tmp / "results")
+    shutil.copytree(REPO / "plans", tmp / "plans")  # the claims table's stopping rules
     _write_settings(tmp / "settings")
     port, token = _free_port(), secrets.token_hex(16)
     env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
@@ -420,8 +421,16 @@ def test_chapter_runs_in_lab(open_notebook, lab: Lab) -> None:
     # The figures: every PNG output is an image that loaded.
     expected = sum("image/png" in out.get("data", {}) for c in code for out in c.outputs)
     assert expected >= MIN_FIGURES, f"only {expected} figure(s) in the outputs"
-    images = notebook.locator(".jp-OutputArea-output img")
+    images = notebook.locator(".jp-OutputArea-output img:not(.agent-animation)")
     assert images.count() == expected, f"{images.count()} images shown, {expected} made"
+    # The agents in motion: every animation a cell made is shown and decodes.
+    made = sum("agent-animation" in "".join(out.get("data", {}).get("text/html", ""))
+               for c in code for out in c.outputs)  # fmt: skip
+    moving = notebook.locator(".jp-OutputArea-output img.agent-animation")
+    assert moving.count() == made, f"{moving.count()} animations shown, {made} made"
+    for i in range(moving.count()):
+        width = moving.nth(i).evaluate("img => img.decode().then(() => img.naturalWidth, () => 0)")
+        assert width > 0, f"animation {i} did not load"
     for i in range(images.count()):
         image = images.nth(i)
         image.scroll_into_view_if_needed()

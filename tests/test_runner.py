@@ -315,11 +315,11 @@ def test_checkpoint_of_another_config_is_refused(tmp_path: Path) -> None:
     stopped = RunSpec(TeachingConfig(**{**s.config.to_dict(), "eta0_student": 0.2}), "tiny")
     # Put another configuration's checkpoint in this run's folder.
     execute(RunSpec(stopped.config, "other"), tmp_path, RunOptions(checkpoint_every=1))
-    from surprise_lib.runner import _checkpoint
+    from surprise_lib.runfolder import checkpoint
     from surprise_lib.teaching import TeachingLoop
 
     run_dir.mkdir(parents=True)
-    _checkpoint(run_dir, stopped, TeachingLoop(stopped.config))
+    checkpoint(run_dir, stopped, TeachingLoop(stopped.config))
     outcome = execute(s, tmp_path)
     assert outcome.status == "failed"
     assert "another configuration" in outcome.message and "restart" in outcome.message
@@ -473,7 +473,9 @@ def test_named_sweeps_expand_and_share_folders() -> None:
     assert len(fidelity) == 60
     code_fit = [s.config.dynamics for s in fidelity.values() if s.variant == "authors-fit"]
     assert len(code_fit) == 20
-    assert all(d.fresh_optimizer and (d.steps_per_fit, d.batch_size) == (30, 64) for d in code_fit)
+    assert all(
+        d.fresh_optimizer and (d.steps_per_fit, d.minibatch_size) == (30, 64) for d in code_fit
+    )
     assert all(not d.predict_delta and not d.standardise for d in code_fit)
     assert len(load_sweep("fig1").runs()) == 2 * 4 * 10 + 4 * 5
     reward = load_sweep("halfcheetah-reward").runs()
