@@ -330,8 +330,13 @@ def run_all(page, lab: Lab, notebook: str) -> nbformat.NotebookNode:
     path = lab.root / notebook
     deadline = time.monotonic() + TIMEOUT_MS / 1000
     while True:
-        nb = nbformat.read(path, as_version=4)
-        if any(c.get("execution_count") for c in nb.cells if c.cell_type == "code"):
+        try:
+            nb = nbformat.read(path, as_version=4)
+        except nbformat.reader.NotJSONError:  # caught while JupyterLab writes it
+            nb = None
+        if nb is not None and any(
+            c.get("execution_count") for c in nb.cells if c.cell_type == "code"
+        ):
             return nb
         assert time.monotonic() < deadline, f"{notebook} was not saved"
         # Waiting through Playwright lets it pass the save request on (it is routed).
