@@ -86,6 +86,9 @@ sphinx:
     # Static files (including the vendored JavaScript) live in book/_static.
     html_static_path:
       - book/_static
+    # Long equations and wide tables scroll instead of being cut off.
+    html_css_files:
+      - book.css
     # MathJax 3 from the local copy (a path relative to _static) instead of a CDN.
     mathjax_path: vendor/mathjax/tex-mml-chtml.js
     # On pages that embed widgets: RequireJS and the widgets HTML manager from
