@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 
 from surprise_lib import checks, seeding
 from surprise_lib.agent import PolicyLearner
+from surprise_lib.batching import COLUMNS, run_batch
 from surprise_lib.bc import behaviour_clone
 from surprise_lib.config import METHODS, PAPER_SETTINGS, PaperSettings, TeachingConfig
 from surprise_lib.dynamics import GaussianDynamics
@@ -50,6 +51,7 @@ __all__ = [
     "TeachingConfig",
     "TeachingLoop",
     "run",
+    "run_batch",
 ]
 
 
@@ -71,16 +73,6 @@ def _dynamics(cfg: TeachingConfig, envs: gym.vector.VectorEnv, stream) -> Gaussi
 
 def _fit_inputs(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     return batch.flat("obs"), batch.flat("env_act"), batch.flat("next_obs")
-
-
-#: The columns of :func:`run`'s table, in order (documented there).
-COLUMNS = [
-    "epoch", "teacher_env_steps", "student_env_steps", "wall_time_s",
-    "teacher_return", "student_return", "teacher_success_rate", "student_success_rate",
-    "teacher_episodes", "student_episodes", "teacher_surprise", "student_surprise",
-    "eta_teacher", "eta_student", "intrinsic_reward", "teacher_mean_abs_action",
-    "bc_loss", "policy_kl", "trpo_backtracks", "trpo_accepted", "value_loss",
-]  # fmt: skip
 
 
 class TeachingLoop:

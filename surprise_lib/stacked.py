@@ -1,0 +1,207 @@
+"""Many small networks as one: parameters stacked along a leading member axis.
+
+Training sixteen runs of a 128-wide MLP one after another pays torch's
+per-operation overhead sixteen times; stacking their weights as (M, out, in)
+tensors and multiplying with :func:`torch.baddbmm` pays it once (the way
+model-based RL trains its model ensembles). Autograd differentiates the
+stack as a whole; since a member's output depends on its own slice only,
+every gradient, and every elementwise optimiser step such as Adam's, stays
+per member.
+
+Bit for bit: with one torch thread, a member's outputs and gradients through
+``baddbmm`` are the same in any slot of any batch of two or more members (a
+batch of one takes plain GEMM, which rounds differently). Elementwise
+functions are computed by vector instructions except for the last few
+elements of a tensor, which take a scalar path that rounds transcendental
+functions differently. :class:`surprise_lib.batching.BatchLoop` therefore
+always trains one ballast member after the real ones: every real member then
+has two or more members beside it and never holds a tensor's last elements,
+so a run trained alone equals the same run trained beside others.
+
+- :class:`StackedMLP`, an MLP per member, built from M ``nn.Sequential``s;
+- :class:`StackedPolicy`, M Gaussian or categorical policies of
+  :mod:`surprise_lib.policies`, returning one distribution of batch shape (M, N);
+- :class:`StackedValue`, M value functions.
+
+Each can write a member back into the module it was built from
+(:meth:`StackedMLP.write_member`), which the samplers and the saved policies use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torch.distributions import Categorical, Distribution, Independent, Normal
+
+from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
+
+
+def tanh(x: torch.Tensor) -> torch.Tensor:
+    """``tanh(x)`` computed as ``2 sigmoid(2x) - 1``.
+
+    The same function; torch's own ``tanh`` on CPU takes several times as
+    long as its ``sigmoid`` (measured with one thread: 5.4 ms against 1.2 ms
+    on a million floats), and the tanh layers are a large part of a TRPO
+    step. The result differs from ``torch.tanh`` by at most about 2e-7.
+    """
+    return torch.sigmoid(2 * x) * 2 - 1
+
+
+ACTIVATIONS = {nn.Tanh: tanh, nn.ReLU: torch.relu}
+
+
+def stacked_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """``x (M, N, in) @ weight (M, out, in)^T + bias (M, out)`` -> (M, N, out)."""
+    return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+
+
+class StackedMLP(nn.Module):
+    """M multilayer perceptrons of one shape, evaluated together.
+
+    Args:
+        members: M ``nn.Sequential``s of ``nn.Linear`` layers with one kind of
+            activation (tanh or ReLU) between them, all of the same sizes (as
+            :func:`surprise_lib.policies.mlp` builds them). Their current weights
+            are copied; the modules themselves are not kept.
+        activate_last: apply the activation after the last layer too (the
+            dynamics models' ReLU body ends with one).
+    """
+
+    def __init__(self, members: Sequence[nn.Sequential], activate_last: bool = False) -> None:
+        super().__init__()
+        self.activate_last = activate_last
+        if not members:
+            raise ValueError("a stack needs at least one member, got 0")
+        layers = [[m for m in seq if isinstance(m, nn.Linear)] for seq in members]
+        kinds = {type(m) for seq in members for m in seq if not isinstance(m, nn.Linear)}
+        if len(kinds) > 1 or not kinds <= set(ACTIVATIONS):
+            raise ValueError(
+                f"members must share one activation of {list(ACTIVATIONS)}, got {kinds}"
+            )
+        shapes = {tuple(tuple(layer.weight.shape) for layer in seq) for seq in layers}
+        if len(shapes) != 1:
+            raise ValueError(f"members must have the same layer shapes, got {sorted(shapes)}")
+        self.activation = ACTIVATIONS[kinds.pop()] if kinds else tanh
+        self.weights = nn.ParameterList(
+            nn.Parameter(torch.stack([seq[i].weight.detach() for seq in layers]))
+            for i in range(len(layers[0]))
+        )
+        self.biases = nn.ParameterList(
+            nn.Parameter(torch.stack([seq[i].bias.detach() for seq in layers]))
+            for i in range(len(layers[0]))
+        )
+
+    @property
+    def members(self) -> int:
+        return self.weights[0].shape[0]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(M, N, in) -> (M, N, out)."""
+        last = len(self.weights) - 1
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = stacked_linear(x, weight, bias)
+            if i < last or self.activate_last:
+                x = self.activation(x)
+        return x
+
+    @torch.no_grad()
+    def write_member(self, m: int, seq: nn.Sequential) -> None:
+        """Copy member ``m``'s weights into ``seq`` (a module of the same shape)."""
+        layers = [layer for layer in seq if isinstance(layer, nn.Linear)]
+        for layer, weight, bias in zip(layers, self.weights, self.biases, strict=True):
+            layer.weight.copy_(weight[m])
+            layer.bias.copy_(bias[m])
+
+
+class StackedPolicy(nn.Module):
+    """M policies of :mod:`surprise_lib.policies` (all Gaussian or all categorical).
+
+    ``policy(obs)`` with obs (M, N, obs_dim) returns one distribution of batch
+    shape (M, N): ``Independent(Normal)`` with event shape (act_dim,), or
+    ``Categorical``.
+    """
+
+    def __init__(self, members: Sequence[GaussianPolicy | CategoricalPolicy]) -> None:
+        super().__init__()
+        kinds = {type(p) for p in members}
+        if len(kinds) != 1 or not kinds <= {GaussianPolicy, CategoricalPolicy}:
+            raise ValueError(f"members must be all Gaussian or all categorical, got {kinds}")
+        self.discrete = kinds == {CategoricalPolicy}
+        if self.discrete:
+            self.net = StackedMLP([p.logits_net for p in members])
+        else:
+            self.net = StackedMLP([p.mean_net for p in members])
+            self.log_std = nn.Parameter(torch.stack([p.log_std.detach() for p in members]))
+
+    def forward(self, obs: torch.Tensor, raw: bool = False) -> Distribution | tuple:
+        """The distribution at ``obs``; with ``raw``, its parameters instead, as
+        a tuple of tensors (:meth:`distribution` turns them into the distribution)."""
+        out = self.net(obs)
+        if self.discrete:
+            parameters = (out,)
+        else:
+            parameters = (out, self.log_std.unsqueeze(1).expand_as(out))
+        return parameters if raw else self.distribution(parameters)
+
+    def distribution(self, parameters: tuple[torch.Tensor, ...]) -> Distribution:
+        """(M, N, K) logits, or (M, N, act_dim) means and log-stds, as a distribution."""
+        if self.discrete:
+            return Categorical(logits=parameters[0], validate_args=False)
+        mean, log_std = parameters
+        normal = Normal(mean, log_std.exp(), validate_args=False)
+        return Independent(normal, 1, validate_args=False)
+
+    @torch.no_grad()
+    def write_member(self, m: int, policy: GaussianPolicy | CategoricalPolicy) -> None:
+        """Copy member ``m`` into ``policy`` (one of the kind it was built from)."""
+        if self.discrete:
+            self.net.write_member(m, policy.logits_net)
+        else:
+            self.net.write_member(m, policy.mean_net)
+            policy.log_std.copy_(self.log_std[m])
+
+
+class StackedValue(nn.Module):
+    """M value functions: (M, N, obs_dim) -> (M, N)."""
+
+    def __init__(self, members: Sequence[ValueFunction]) -> None:
+        super().__init__()
+        self.net = StackedMLP([v.net for v in members])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs).squeeze(-1)
+
+    def write_member(self, m: int, value_fn: ValueFunction) -> None:
+        self.net.write_member(m, value_fn.net)
+
+
+def flat_grad(output: torch.Tensor, params: Sequence[torch.Tensor], **kwargs: bool) -> torch.Tensor:
+    """The gradient of ``output`` with respect to stacked ``params`` as (M, P):
+    member m's row is its own parameters' gradient, flattened in order."""
+    grads = torch.autograd.grad(output, params, **kwargs)
+    return torch.cat([g.reshape(g.shape[0], -1) for g in grads], dim=1)
+
+
+def flat_params(params: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Stacked parameters as one (M, P) tensor (a copy)."""
+    return torch.cat([p.detach().reshape(p.shape[0], -1) for p in params], dim=1)
+
+
+def split_flat(params: Sequence[torch.Tensor], flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """An (M, P) tensor cut into tensors shaped like stacked ``params``
+    (contiguous copies: a member's arithmetic must not depend on its neighbours'
+    memory layout)."""
+    sizes = [p[0].numel() for p in params]
+    return tuple(
+        part.reshape(p.shape).contiguous()
+        for p, part in zip(params, flat.split(sizes, dim=1), strict=True)
+    )
+
+
+@torch.no_grad()
+def set_flat_params(params: Sequence[torch.Tensor], flat: torch.Tensor) -> None:
+    """Write an (M, P) tensor back into stacked ``params`` (the inverse of :func:`flat_params`)."""
+    for p, part in zip(params, split_flat(params, flat), strict=True):
+        p.copy_(part)

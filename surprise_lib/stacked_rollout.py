@@ -1,0 +1,189 @@
+"""Collecting the batches of M members from one vector environment.
+
+:class:`StackedSampler` does for M members what M
+:class:`~surprise_lib.rollout.Sampler`\\ s would do, with one batched
+environment of M x N copies (member m owns copies m*N ... m*N + N - 1, each
+seeded as the member's own Sampler seeds it) and one numpy forward pass of
+the M stacked policies per step. Each member draws its actions from its own
+generator. numpy's stacked matrix product multiplies each member's slice as
+the single product does, and the physics is elementwise, so member m's
+batch is the one its own Sampler would have collected, bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from surprise_lib.rollout import Batch, env_action, make_vec_env
+from surprise_lib.stacked import StackedMLP, StackedPolicy, tanh
+
+
+def numpy_stacked_mlp(net: StackedMLP) -> Callable[[np.ndarray], np.ndarray]:
+    """A numpy copy of a tanh :class:`~surprise_lib.stacked.StackedMLP`'s forward
+    pass, (M, n, in) -> (M, n, out), with the weights as they are now."""
+    if net.activation is not tanh or net.activate_last:
+        raise ValueError("numpy_stacked_mlp takes the policies' tanh MLPs")
+    layers = [
+        (w.detach().numpy().transpose(0, 2, 1).copy(), b.detach().numpy()[:, None, :].copy())
+        for w, b in zip(net.weights, net.biases, strict=True)
+    ]
+    last = len(layers) - 1
+
+    def forward(x: np.ndarray) -> np.ndarray:
+        for i, (weight, bias) in enumerate(layers):
+            x = np.matmul(x, weight) + bias
+            if i < last:
+                np.tanh(x, out=x)
+        return x
+
+    return forward
+
+
+def stacked_action_sampler(
+    policy: StackedPolicy, rngs: Sequence[np.random.Generator]
+) -> Callable[[np.ndarray], np.ndarray]:
+    """``obs (M, n, obs_dim) -> actions (M, n, ...)``, member m's drawn with ``rngs[m]``
+    exactly as :func:`surprise_lib.rollout.action_sampler` draws them."""
+    forward = numpy_stacked_mlp(policy.net)
+    if policy.discrete:
+
+        def categorical(obs: np.ndarray) -> np.ndarray:
+            logits = forward(obs)
+            probs = np.exp(logits - logits.max(axis=2, keepdims=True))
+            cdf = np.cumsum(probs, axis=2)
+            u = np.stack([rng.random((obs.shape[1], 1)) for rng in rngs]) * cdf[..., -1:]
+            return np.minimum((u > cdf).sum(axis=2), logits.shape[2] - 1).astype(np.int64)
+
+        return categorical
+    std = policy.log_std.detach().exp().numpy()[:, None, :].copy()
+
+    def gaussian(obs: np.ndarray) -> np.ndarray:
+        mu = forward(obs)
+        noise = np.stack([rng.standard_normal(mu.shape[1:], dtype=np.float32) for rng in rngs])
+        return (mu + std * noise).astype(np.float32)
+
+    return gaussian
+
+
+class StackedSampler:
+    """M members' samplers over one environment of M x N copies.
+
+    Args:
+        env_id, num_envs, env_kwargs: each member's N copies of the task.
+        action_seeds: one per member, seeding its action generator.
+        reset_seeds: one per member; its copy i starts from ``reset_seed + i``.
+    """
+
+    def __init__(
+        self,
+        env_id: str,
+        num_envs: int,
+        env_kwargs: dict[str, Any],
+        action_seeds: Sequence[Any],
+        reset_seeds: Sequence[int],
+    ) -> None:
+        self.members, self.n = len(action_seeds), num_envs
+        self.envs = make_vec_env(env_id, self.members * num_envs, **env_kwargs)
+        self.rngs = [np.random.default_rng(s) for s in action_seeds]
+        seeds = [int(s) + i for s in reset_seeds for i in range(num_envs)]
+        self._obs, _ = self.envs.reset(seed=seeds)
+        total = self.members * num_envs
+        self._return = np.zeros(total)
+        self._length = np.zeros(total, dtype=np.int64)
+        self._hit = np.zeros(total, dtype=bool)
+        self.total_steps = 0
+
+    @property
+    def single_observation_space(self) -> spaces.Space:
+        return self.envs.single_observation_space
+
+    @property
+    def single_action_space(self) -> spaces.Space:
+        return self.envs.single_action_space
+
+    def collect(self, policy: StackedPolicy, steps_per_env: int) -> list[Batch]:
+        """Run every member's policy for ``steps_per_env`` steps in each of its
+        copies; one :class:`~surprise_lib.rollout.Batch` per member."""
+        m, n, envs = self.members, self.n, self.envs
+        act_space = envs.single_action_space
+        discrete = isinstance(act_space, spaces.Discrete)
+        act_shape = () if discrete else act_space.shape
+        act_dtype = np.int64 if discrete else np.float32
+        shape = (steps_per_env, m * n)
+        obs_buf = np.empty((*shape, envs.single_observation_space.shape[0]), dtype=np.float32)
+        next_buf = np.empty_like(obs_buf)
+        act_buf = np.empty((*shape, *act_shape), dtype=act_dtype)
+        env_act_buf = np.empty_like(act_buf)
+        rew_buf = np.empty(shape, dtype=np.float32)
+        term_buf = np.empty(shape, dtype=bool)
+        done_buf = np.empty(shape, dtype=bool)
+        episodes = [([], [], []) for _ in range(m)]
+        draw = stacked_action_sampler(policy, self.rngs)
+        obs = self._obs
+        for t in range(steps_per_env):
+            obs_buf[t] = obs
+            act = draw(obs_buf[t].reshape(m, n, -1))
+            act_buf[t] = act.reshape(m * n, *act_shape)
+            env_act_buf[t] = env_action(act_buf[t], act_space)
+            obs, reward, terminated, truncated, info = envs.step(env_act_buf[t])
+            done = terminated | truncated
+            next_buf[t] = obs
+            rew_buf[t], term_buf[t], done_buf[t] = reward, terminated, done
+            self._return += reward
+            self._length += 1
+            self._hit |= reward > 0
+            if done.any():
+                self._finish(done, info, next_buf[t], episodes)
+        self._obs = obs
+        self.total_steps += steps_per_env * n
+        bufs = (obs_buf, act_buf, env_act_buf, next_buf, rew_buf, term_buf, done_buf)
+        return [
+            Batch(
+                *(torch.from_numpy(np.ascontiguousarray(b[:, k * n : (k + 1) * n])) for b in bufs),
+                *(list(e) for e in episodes[k]),
+            )
+            for k in range(m)
+        ]
+
+    def _finish(self, done: np.ndarray, info: dict[str, Any], next_obs, episodes) -> None:
+        """Record the episodes that just ended, member by member, and put their
+        true last observation into ``next_obs``."""
+        rows = np.flatnonzero(done)
+        next_obs[rows] = np.stack(info["final_obs"][rows]).astype(np.float32)
+        for row in rows:
+            returns, lengths, hits = episodes[row // self.n]
+            returns.append(float(self._return[row]))
+            lengths.append(int(self._length[row]))
+            hits.append(bool(self._hit[row]))
+        self._return[rows], self._length[rows], self._hit[rows] = 0.0, 0, False
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        from surprise_lib.envs import vector_state
+
+        return {
+            "rngs": [rng.bit_generator.state for rng in self.rngs],
+            "obs": torch.from_numpy(self._obs.copy()),
+            "return": torch.from_numpy(self._return.copy()),
+            "length": torch.from_numpy(self._length.copy()),
+            "hit": torch.from_numpy(self._hit.copy()),
+            "total_steps": self.total_steps,
+            "envs": vector_state(self.envs),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        from surprise_lib.envs import load_vector_state
+
+        for rng, saved in zip(self.rngs, state["rngs"], strict=True):
+            rng.bit_generator.state = saved
+        self._obs = state["obs"].numpy().copy()
+        self._return = state["return"].numpy().copy()
+        self._length = state["length"].numpy().copy()
+        self._hit = state["hit"].numpy().copy()
+        self.total_steps = int(state["total_steps"])
+        load_vector_state(self.envs, state["envs"])
