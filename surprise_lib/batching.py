@@ -22,20 +22,22 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from gymnasium import spaces
 from torch.distributions import kl_divergence
 from tqdm.auto import tqdm
 
-from surprise_lib import checks, seeding
+from surprise_lib import checks
+from surprise_lib.batch_members import (
+    COLUMNS,
+    check_batchable,
+    generator_states,
+    sampler,
+    stack_members,
+)
 from surprise_lib.config import TeachingConfig
-from surprise_lib.dynamics import GaussianDynamics
 from surprise_lib.learning import gae
-from surprise_lib.policies import ValueFunction, make_policy
-from surprise_lib.rollout import Batch, make_vec_env
-from surprise_lib.settings import flatten
+from surprise_lib.rollout import Batch
 from surprise_lib.stacked import StackedPolicy, StackedValue
 from surprise_lib.stacked_dynamics import StackedDynamics
-from surprise_lib.stacked_rollout import StackedSampler
 from surprise_lib.stacked_updates import (
     centre,
     clone_students,
@@ -45,48 +47,6 @@ from surprise_lib.stacked_updates import (
 )
 from surprise_lib.surprise import surprise_weight
 
-#: The columns of a run's history, in order (documented in :func:`surprise_lib.teaching.run`).
-COLUMNS = [
-    "epoch", "teacher_env_steps", "student_env_steps", "wall_time_s",
-    "teacher_return", "student_return", "teacher_success_rate", "student_success_rate",
-    "teacher_episodes", "student_episodes", "teacher_surprise", "student_surprise",
-    "eta_teacher", "eta_student", "intrinsic_reward", "teacher_mean_abs_action",
-    "bc_loss", "policy_kl", "trpo_backtracks", "trpo_accepted", "value_loss",
-]  # fmt: skip
-
-#: The settings in which the members of one batch may differ.
-MAY_DIFFER = ("seed", "eta0_teacher", "eta0_student", "method")
-
-
-def check_batchable(configs: list[TeachingConfig]) -> None:
-    """Raise ``ValueError`` unless ``configs`` can train as one batch: at least
-    one, no two alike, and differing only in :data:`MAY_DIFFER` (``method``
-    only between ours and surprise)."""
-    if not isinstance(configs, (list, tuple)) or not configs:
-        raise ValueError(f"run_batch needs a non-empty list of TeachingConfigs, got {configs!r}")
-    for cfg in configs:
-        if not isinstance(cfg, TeachingConfig):
-            raise TypeError(f"every member must be a TeachingConfig, got {type(cfg).__name__}")
-    flat = [flatten(cfg.to_dict()) for cfg in configs]
-    for name in flat[0]:
-        values = [f[name] for f in flat]
-        if name not in MAY_DIFFER and any(v != values[0] for v in values):
-            raise ValueError(
-                f"members of a batch must share {name!r}, got {sorted(set(map(repr, values)))}"
-            )
-    methods = {cfg.method for cfg in configs}
-    if len(methods) > 1 and not methods <= {"ours", "surprise"}:
-        raise ValueError(
-            f"members of a batch may mix methods only between 'ours' and 'surprise', "
-            f"got {sorted(methods)}"
-        )
-    seen: dict[str, int] = {}
-    for i, cfg in enumerate(configs):
-        key = cfg.to_json()
-        if key in seen:
-            raise ValueError(f"members {seen[key]} and {i} of the batch are identical: {key}")
-        seen[key] = i
-
 
 def _mean(values: list[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
@@ -95,54 +55,6 @@ def _mean(values: list[float]) -> float:
 def _stack(batches: list[Batch], name: str) -> torch.Tensor:
     """One field of M batches as (M, T*N, ...)."""
     return torch.stack([b.flat(name) for b in batches])
-
-
-def _dynamics(cfg: TeachingConfig, envs, stream) -> GaussianDynamics:
-    act_space = envs.single_action_space
-    discrete = isinstance(act_space, spaces.Discrete)
-    return GaussianDynamics(
-        envs.single_observation_space.shape[0],
-        int(act_space.n) if discrete else act_space.shape[0],
-        discrete_actions=discrete,
-        settings=cfg.dynamics,
-        seed=seeding.int_seed(stream),
-    )
-
-
-class _Member:
-    """What one member owns and does not share: its seeds, generators, and
-    single-run modules (built as a run alone builds them, then stacked; they
-    receive the member's final weights through :meth:`BatchLoop.member_policies`)."""
-
-    def __init__(self, cfg: TeachingConfig, obs_space, act_space, envs) -> None:
-        self.cfg = cfg
-        streams = self.streams = seeding.streams(cfg.seed)
-        self.kl_generator = seeding.torch_generator(streams["kl_samples"])
-        with seeding.torch_seeded(streams["teacher_init"]):
-            self.teacher = make_policy(obs_space, act_space, cfg.teacher.policy_hidden)
-            self.value_fn = ValueFunction(obs_space.shape[0], cfg.teacher.value.hidden_sizes)
-        self.learner_generator = seeding.torch_generator(streams["learner_batches"])
-        self.student = self.clone_generator = None
-        self.teacher_model = self.student_model = None
-        if cfg.has_student:
-            self.teacher_model = _dynamics(cfg, envs, streams["teacher_model"])
-            self.student_model = _dynamics(cfg, envs, streams["student_model"])
-            with seeding.torch_seeded(streams["student_init"]):
-                self.student = make_policy(obs_space, act_space, cfg.student.policy_hidden)
-            self.clone_generator = seeding.torch_generator(streams["clone_batches"])
-
-    def seeds(self, agent: str) -> tuple[Any, int]:
-        """The action stream and reset seed of ``agent``'s sampler ("teacher" or "student")."""
-        return self.streams[f"{agent}_actions"], seeding.int_seed(self.streams[f"{agent}_resets"])
-
-
-def _sampler(configs: list[TeachingConfig], members: list[_Member], agent: str) -> StackedSampler:
-    cfg = configs[0]
-    seeds = [m.seeds(agent) for m in members]
-    kwargs = cfg.teacher_env_kwargs if agent == "teacher" else cfg.student_env_kwargs
-    return StackedSampler(
-        cfg.env_id, cfg.num_envs, kwargs, [a for a, _ in seeds], [r for _, r in seeds]
-    )
 
 
 class BatchLoop:
@@ -159,14 +71,8 @@ class BatchLoop:
         self.settings = cfg
         self._start = time.perf_counter()
         self.steps_per_env = cfg.batch_size // cfg.num_envs
-        probe = make_vec_env(cfg.env_id, 1, **cfg.teacher_env_kwargs)
-        obs_space, act_space = probe.single_observation_space, probe.single_action_space
-        # The ballast: a twin of the first member, trained last and never reported
-        # (see surprise_lib.stacked on why every batch needs one).
-        trained = [*configs, configs[0]]
-        self.members = ms = [_Member(c, obs_space, act_space, probe) for c in trained]
-        probe.close()
-        self.teacher_sampler = _sampler(self.configs, ms, "teacher")
+        self.members = ms = stack_members(self.configs)  # the real ones and the ballast
+        self.teacher_sampler = sampler(self.configs, ms, "teacher")
         self.teacher = StackedPolicy([m.teacher for m in ms])
         self.value_fn = StackedValue([m.value_fn for m in ms])
         s = cfg.teacher
@@ -180,7 +86,7 @@ class BatchLoop:
         )
         self.has_student = cfg.has_student
         if self.has_student:
-            self.student_sampler = _sampler(self.configs, ms, "student")
+            self.student_sampler = sampler(self.configs, ms, "student")
             _check_same_spaces(cfg, self.teacher_sampler.envs, self.student_sampler.envs)
             self.teacher_model = StackedDynamics([m.teacher_model for m in ms])
             self.student_model = StackedDynamics([m.student_model for m in ms])
@@ -188,9 +94,9 @@ class BatchLoop:
             self.bc_optimizer = torch.optim.Adam(
                 self.student.parameters(), lr=cfg.student.lr, fused=True
             )
-        self.eta_student = [c.eta0_student for c in trained]
+        self.eta_student = [m.cfg.eta0_student for m in ms]
         self.student_fitted = False
-        self.rows: list[list[dict[str, float]]] = [[] for _ in trained]
+        self.rows: list[list[dict[str, float]]] = [[] for _ in ms]
 
     def member_policies(self, m: int) -> dict[str, torch.nn.Module]:
         """Member ``m``'s current Teacher (and Student) policies as single-run modules."""
@@ -223,7 +129,7 @@ class BatchLoop:
             history.append(row)
         return rows[:-1]
 
-    def _teacher_row(self, epoch: int, member: _Member, batch: Batch) -> dict[str, float]:
+    def _teacher_row(self, epoch: int, member, batch: Batch) -> dict[str, float]:
         row = {
             "epoch": epoch,
             "teacher_env_steps": self.teacher_sampler.total_steps,
@@ -320,9 +226,13 @@ class BatchLoop:
         else:
             step = trpo_steps(self.teacher, obs, act, adv, s.trpo)
             stats = [
-                {"policy_kl": step.kl[m].item(), "trpo_backtracks": float(step.backtracks[m]), "trpo_accepted": float(step.accepted[m])}
+                {
+                    "policy_kl": step.kl[m].item(),
+                    "trpo_backtracks": float(step.backtracks[m]),
+                    "trpo_accepted": float(step.accepted[m]),
+                }
                 for m in range(m_count)
-            ]  # fmt: skip
+            ]
         value_loss = fit_values(
             self.value_fn, self.value_optimizer, obs, member_major(returns), s.value, generators
         )
@@ -349,6 +259,61 @@ class BatchLoop:
                 student_episodes=len(batch.episode_returns),
                 student_env_steps=self.student_sampler.total_steps,
             )
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Everything the next epoch reads (``torch.load(..., weights_only=True)``
+        reads it back): the stacked networks and optimisers, the samplers, every
+        member's generators, the weights and the rows so far."""
+        state: dict[str, Any] = {
+            "teacher": self.teacher.state_dict(),
+            "value_fn": self.value_fn.state_dict(),
+            "value_optimizer": self.value_optimizer.state_dict(),
+            "teacher_sampler": self.teacher_sampler.state_dict(),
+            "generators": [generator_states(m) for m in self.members],
+            "eta_student": list(self.eta_student),
+            "student_fitted": self.student_fitted,
+            "rows": [[dict(r) for r in rows] for rows in self.rows],
+        }
+        if self.policy_optimizer is not None:
+            state["policy_optimizer"] = self.policy_optimizer.state_dict()
+        if self.has_student:
+            state.update(
+                teacher_model=self.teacher_model.state_dict(),
+                student_model=self.student_model.state_dict(),
+                student=self.student.state_dict(),
+                bc_optimizer=self.bc_optimizer.state_dict(),
+                student_sampler=self.student_sampler.state_dict(),
+            )
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict`'s output (the same configurations)."""
+        if len(state["rows"]) != len(self.members):
+            raise ValueError(
+                f"the saved batch has {len(state['rows']) - 1} members, "
+                f"this one {len(self.configs)}"
+            )
+        self.teacher.load_state_dict(state["teacher"])
+        self.value_fn.load_state_dict(state["value_fn"])
+        self.value_optimizer.load_state_dict(state["value_optimizer"])
+        self.teacher_sampler.load_state_dict(state["teacher_sampler"])
+        for member, saved in zip(self.members, state["generators"], strict=True):
+            for name, generator_state in saved.items():
+                getattr(member, name).set_state(generator_state)
+        self.eta_student = [float(e) for e in state["eta_student"]]
+        self.student_fitted = bool(state["student_fitted"])
+        self.rows = [[dict(r) for r in rows] for rows in state["rows"]]
+        if self.policy_optimizer is not None:
+            self.policy_optimizer.load_state_dict(state["policy_optimizer"])
+        if self.has_student:
+            self.teacher_model.load_state_dict(state["teacher_model"])
+            self.student_model.load_state_dict(state["student_model"])
+            self.student.load_state_dict(state["student"])
+            self.bc_optimizer.load_state_dict(state["bc_optimizer"])
+            self.student_sampler.load_state_dict(state["student_sampler"])
+        elapsed = self.rows[0][-1]["wall_time_s"] if self.rows[0] else 0.0
+        self._start = time.perf_counter() - elapsed
 
     def histories(self) -> list[pd.DataFrame]:
         """Every member's rows so far, each a table with :data:`COLUMNS`."""

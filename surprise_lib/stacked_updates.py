@@ -132,8 +132,9 @@ def fisher_product(
     names = [name for name, _ in policy.named_parameters()]
     params = tuple(p.detach() for _, p in policy.named_parameters())
 
-    def raw(*weights: torch.Tensor) -> torch.Tensor:
-        return torch.func.functional_call(policy, dict(zip(names, weights)), (obs,), {"raw": True})
+    def raw(*weights: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        named = dict(zip(names, weights, strict=True))
+        return torch.func.functional_call(policy, named, (obs,), {"raw": True})
 
     _, pullback = torch.func.vjp(raw, *params)
     at = tuple(part.detach().requires_grad_() for part in old_raw)

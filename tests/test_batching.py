@@ -137,3 +137,19 @@ def test_conjugate_gradients_solve_each_member_as_the_single_solver_does():
         single = conjugate_gradient(lambda v, m=m: spd[m] @ v, b[m], cg_iterations=6)
         torch.testing.assert_close(x[m], single)
         torch.testing.assert_close(spd[m] @ x[m], b[m])
+
+
+def test_a_batch_resumes_from_its_state_bit_for_bit(tmp_path):
+    configs = [small("cartpole-polemass", seed=s) for s in (0, 1)]
+    straight = BatchLoop(configs)
+    for _ in range(3):
+        straight.epoch()
+    first = BatchLoop(configs)
+    for _ in range(2):
+        first.epoch()
+    torch.save(first.state_dict(), tmp_path / "batch.pt")
+    resumed = BatchLoop(configs)
+    resumed.load_state_dict(torch.load(tmp_path / "batch.pt", weights_only=True))
+    resumed.epoch()
+    for a, b in zip(straight.histories(), resumed.histories(), strict=True):
+        pd.testing.assert_frame_equal(without_wall_time(a), without_wall_time(b))

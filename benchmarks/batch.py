@@ -1,0 +1,86 @@
+"""Per-member speed of batched training against a run alone, and peak memory.
+
+For each task, every case runs in its own child process (one torch thread,
+one BLAS thread) so that its peak resident memory is its own: a run alone on
+today's single-run path (``teaching.run``'s loop), then batches of 1, 4, 16
+and 32 members of ``teaching.run_batch``'s loop (members differ in seed; a
+quarter are surprise maximisers). Each child trains ``--warmup`` epochs, then
+times ``--epochs`` more. The cases run in turn, ``--rounds`` times, and the
+median of the rounds is reported, so that a machine whose load changes meets
+every case alike. The ratio is the single run's seconds per epoch over the
+batch's seconds per epoch per member: how many times faster each member trains.
+
+Run: ``.venv/bin/python benchmarks/batch.py --task mountaincar cartpole``
+(``--task halfcheetah`` takes several minutes per round).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+
+EXPERIMENTS = {
+    "mountaincar": "mountaincar-power",
+    "cartpole": "cartpole-polemass",
+    "halfcheetah": "halfcheetah-headangle",
+}
+CHILD = r"""
+import json, resource, sys, time, torch
+torch.set_num_threads(1)
+from surprise_lib.batching import BatchLoop
+from surprise_lib.teaching import TeachingConfig, TeachingLoop
+experiment, members, warmup, epochs = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+def config(seed):
+    return TeachingConfig(experiment=experiment, seed=seed, method="surprise" if seed % 4 == 3 else "ours")
+loop = TeachingLoop(config(0)) if members == 0 else BatchLoop([config(s) for s in range(members)])
+for _ in range(warmup):
+    loop.epoch()
+start = time.perf_counter()
+for _ in range(epochs):
+    loop.epoch()
+seconds = (time.perf_counter() - start) / epochs / max(members, 1)
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+print(json.dumps({"seconds": seconds, "peak_gib": peak}))
+"""
+
+
+def measure(experiment: str, members: int, warmup: int, epochs: int) -> dict:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    args = [sys.executable, "-c", CHILD, experiment, str(members), str(warmup), str(epochs)]
+    out = subprocess.run(args, capture_output=True, text=True, env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--task", nargs="+", choices=sorted(EXPERIMENTS), default=["mountaincar"])
+    parser.add_argument("--members", nargs="+", type=int, default=[1, 4, 16, 32])
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--epochs", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=2)
+    args = parser.parse_args()
+    for task in args.task:
+        experiment = EXPERIMENTS[task]
+        cases = [0, *args.members]
+        times: dict[int, list[float]] = {m: [] for m in cases}
+        peaks: dict[int, float] = {m: 0.0 for m in cases}
+        for _ in range(args.rounds):
+            for m in cases:
+                result = measure(experiment, m, args.warmup, args.epochs)
+                times[m].append(result["seconds"])
+                peaks[m] = max(peaks[m], result["peak_gib"])
+        alone = statistics.median(times[0])
+        print(f"\n{experiment}: seconds per epoch per member (median of {args.rounds} rounds)")
+        print(f"{'case':>18} {'s/epoch':>9} {'speed-up':>9} {'peak GiB':>9}")
+        for m in cases:
+            label = "run alone" if m == 0 else f"batch of {m}"
+            median = statistics.median(times[m])
+            print(f"{label:>18} {median:9.3f} {alone / median:8.2f}x {peaks[m]:9.2f}")
+
+
+if __name__ == "__main__":
+    main()
