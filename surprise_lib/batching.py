@@ -49,6 +49,8 @@ from surprise_lib.surprise import surprise_weight
 
 
 def _mean(values: list[float]) -> float:
+    """The mean of the numbers in ``values`` that are not NaN (NaN if none is)."""
+    values = [v for v in values if v == v]
     return float(np.mean(values)) if values else float("nan")
 
 
@@ -343,7 +345,7 @@ def run_batch(
             for _ in range(cfg.epochs):
                 rows = loop.epoch()
                 bar.update()
-                bar.set_postfix(T=f"{np.nanmean([r['teacher_return'] for r in rows]):.1f}")
+                bar.set_postfix(T=f"{_mean([r['teacher_return'] for r in rows]):.1f}")
         return loop.histories()
     finally:
         torch.set_num_threads(previous_threads)

@@ -77,6 +77,9 @@ class SweepCommand:
     """Ray cluster to join (e.g. auto or ray://host:10001); default: start a local Ray"""
     dry_run: bool = False
     """list the runs and their estimated core-hours, run nothing"""
+    members: int = 1
+    """train up to this many runs that differ only in seed and eta as one batch in one
+    process (surprise_lib.batching); 1: every run in a process of its own"""
     options: Annotated[RunOptions, tyro.conf.arg(name="")] = RunOptions()
     progress: bool | None = None
     """show the overall progress bar; default: when the output is a terminal"""
@@ -169,6 +172,8 @@ def _sweep(cmd: SweepCommand) -> int:
         specs = [s for s in specs if s.config.experiment in cmd.experiments]
     if cmd.workers is not None and cmd.workers < 1:
         raise ValueError(f"--workers must be at least 1, got {cmd.workers}")
+    if cmd.members < 1:
+        raise ValueError(f"--members must be at least 1, got {cmd.members}")
     workers = cmd.workers or (None if cmd.address else os.cpu_count() or 1)
     if cmd.dry_run:
         _dry_run(specs, cmd.out, workers)
@@ -186,10 +191,18 @@ def _sweep(cmd: SweepCommand) -> int:
 
         shown = workers or "the cluster's"
         log(f"sweep {sweep.name}: {len(specs)} runs, {shown} workers, {cmd.backend}")
-        outcomes = run_all(
-            specs, cmd.out, workers=workers, backend=cmd.backend, address=cmd.address,
-            options=cmd.options, log=log, progress=progress,
-        )  # fmt: skip
+        where = {"workers": workers, "backend": cmd.backend, "address": cmd.address}
+        if cmd.members > 1:
+            from surprise_lib.batch_runner import run_batches
+
+            outcomes = run_batches(
+                specs, cmd.out, members=cmd.members, **where, options=cmd.options, log=log,
+                progress=progress,
+            )  # fmt: skip
+        else:
+            outcomes = run_all(
+                specs, cmd.out, **where, options=cmd.options, log=log, progress=progress
+            )
         bad = [o for o in outcomes if o.status not in ("done", "skipped")]
         log(f"sweep {sweep.name}: {len(outcomes) - len(bad)} finished, {len(bad)} not")
     for o in bad:
