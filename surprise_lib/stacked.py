@@ -38,15 +38,39 @@ from torch.distributions import Categorical, Distribution, Independent, Normal
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
 
 
+class _Tanh(torch.autograd.Function):
+    """tanh, computed as ``2 sigmoid(2x) - 1``, with derivatives ``1 - tanh^2``."""
+
+    @staticmethod
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(2 * x).mul_(2).sub_(1)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(output)
+        ctx.save_for_forward(output)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+    @staticmethod
+    def jvp(ctx, tangent: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(tangent, y)
+
+
 def tanh(x: torch.Tensor) -> torch.Tensor:
-    """``tanh(x)`` computed as ``2 sigmoid(2x) - 1``.
+    """``tanh(x)``, computed as ``2 sigmoid(2x) - 1``.
 
     The same function; torch's own ``tanh`` on CPU takes several times as
     long as its ``sigmoid`` (measured with one thread: 5.4 ms against 1.2 ms
     on a million floats), and the tanh layers are a large part of a TRPO
-    step. The result differs from ``torch.tanh`` by at most about 2e-7.
+    step. The result differs from ``torch.tanh`` by at most about 2e-7; the
+    derivatives (reverse and forward mode) are torch's own ``1 - tanh^2``.
     """
-    return torch.sigmoid(2 * x) * 2 - 1
+    return _Tanh.apply(x)
 
 
 ACTIVATIONS = {nn.Tanh: tanh, nn.ReLU: torch.relu}

@@ -103,6 +103,10 @@ def test_member_policies_are_single_run_modules_with_the_trained_weights():
 def test_tanh_is_tanh():
     x = torch.linspace(-20, 20, 10001)
     torch.testing.assert_close(tanh(x), torch.tanh(x), atol=3e-7, rtol=0)
+    z = torch.randn(30, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(tanh, (z,), check_forward_ad=True)
+    (grad,) = torch.autograd.grad(tanh(z).sum(), z)
+    torch.testing.assert_close(grad, 1 - torch.tanh(z.detach()) ** 2)
 
 
 @pytest.mark.parametrize("discrete", [False, True])
