@@ -1,0 +1,90 @@
+"""Do two code versions give the same results? Batched against single-process runs.
+
+Batched runs (:func:`surprise_lib.teaching.run_batch`) round their arithmetic
+differently from runs of one process each, and over hundreds of epochs the
+difference grows into different runs of the same algorithm. Before the two
+join one comparison, the same experiments are run both ways (a variant label
+keeps them apart, e.g. ``sweeps/fig2-cartpole-batched.toml``) and compared
+here, one statistic per seed: Welch's t-test on the means and a two-sample
+Kolmogorov-Smirnov test on the distributions, and the mean curves.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from surprise_lib.stats import per_seed, welch
+
+WHO = {"teacher_return": "Teacher", "student_return": "Student"}
+
+
+def version_check(
+    table: pd.DataFrame,
+    experiments: tuple[str, ...],
+    variants: tuple[str, str] = ("default", "batched"),
+    *,
+    last: int = 20,
+    alpha: float = 0.05,
+) -> pd.DataFrame:
+    """One row per experiment, method and agent with runs in both ``variants``
+    of ``table`` (:func:`surprise_lib.results.load`): seeds, means and
+    standard deviations of the per-seed statistic (mean return over the last
+    ``last`` epochs), the difference (first variant minus second), Welch's and
+    the Kolmogorov-Smirnov p-values, and ``same`` (neither test rejects at
+    ``alpha``: indistinguishable with these seeds, which is not proof of sameness)."""
+    from scipy.stats import ks_2samp
+
+    rows = []
+    for experiment in experiments:
+        runs = table[(table.experiment == experiment) & table.variant.isin(variants)]
+        for method in sorted(runs.method.unique()):
+            for column, who in WHO.items():
+                arms = [
+                    per_seed(runs[(runs.method == method) & (runs.variant == v)], column, last)
+                    for v in variants
+                ]
+                x, y = (np.asarray(a.dropna(), float) for a in arms)
+                if len(x) < 2 or len(y) < 2:
+                    continue
+                p_welch, _, _ = welch(x, y, alpha)
+                p_ks = float(ks_2samp(x, y).pvalue)
+                rows.append({
+                    "experiment": experiment, "method": method, "who": who,
+                    "n_a": len(x), "n_b": len(y), "mean_a": x.mean(), "sd_a": x.std(ddof=1),
+                    "mean_b": y.mean(), "sd_b": y.std(ddof=1), "difference": x.mean() - y.mean(),
+                    "p_welch": p_welch, "p_ks": p_ks, "same": min(p_welch, p_ks) >= alpha,
+                })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def version_figure(
+    table: pd.DataFrame,
+    experiments: tuple[str, ...],
+    variants: tuple[str, str] = ("default", "batched"),
+    labels: tuple[str, str] = ("one process per run", "batched"),
+) -> plt.Figure:
+    """Mean return per epoch of each variant, one panel per experiment and
+    agent, each method's two versions in one colour (solid, dashed)."""
+    from surprise_lib.plots import METHOD_COLOURS, METHOD_NAMES
+
+    fig, axes = plt.subplots(
+        len(experiments), 2, figsize=(9, 3.2 * len(experiments)), squeeze=False
+    )
+    for row, experiment in zip(axes, experiments, strict=True):
+        runs = table[(table.experiment == experiment) & table.variant.isin(variants)]
+        for ax, (column, who) in zip(row, WHO.items(), strict=True):
+            for method in sorted(runs.method.unique()):
+                for variant, label, style in zip(variants, labels, ("-", "--"), strict=True):
+                    part = runs[(runs.method == method) & (runs.variant == variant)]
+                    if part.empty:
+                        continue
+                    mean = part.groupby("epoch")[column].mean()
+                    name = f"{METHOD_NAMES.get(method, method)}, {label} ({part.seed.nunique()})"
+                    ax.plot(mean.index, mean.values, style, color=METHOD_COLOURS.get(method),
+                            label=name)  # fmt: skip
+            ax.set(title=f"{experiment}: {who}", xlabel="epoch", ylabel="mean return")
+            ax.legend(fontsize="small")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,38 @@
+"""The check that two code versions give indistinguishable results."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from surprise_lib.versions import version_check, version_figure
+
+
+def fake_runs(shift: float) -> pd.DataFrame:
+    rng = np.random.default_rng(0)
+    rows = []
+    for variant, offset in (("default", 0.0), ("batched", shift)):
+        for seed in range(10):
+            level = rng.normal(100 + offset, 5)
+            for epoch in range(30):
+                rows.append({
+                    "experiment": "cartpole-xlimit", "method": "ours", "variant": variant,
+                    "seed": seed, "run": f"{variant}/{seed}", "epoch": epoch,
+                    "teacher_return": level, "student_return": level / 2,
+                })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_same_distributions_are_indistinguishable_and_shifted_ones_are_not():
+    same = version_check(fake_runs(0.0), ("cartpole-xlimit",))
+    assert list(same.who) == ["Teacher", "Student"]
+    assert same.same.all() and (same.n_a == 10).all() and (same.n_b == 10).all()
+    shifted = version_check(fake_runs(30.0), ("cartpole-xlimit",))
+    assert not shifted.same.any()
+    assert shifted.difference.iloc[0] < -20
+    assert version_check(fake_runs(0.0), ("mountaincar",)).empty
+
+
+def test_the_figure_has_a_panel_per_agent():
+    fig = version_figure(fake_runs(0.0), ("cartpole-xlimit",))
+    assert len(fig.axes) == 2 and len(fig.axes[0].lines) == 2
