@@ -117,6 +117,11 @@ def _judge(claim: Claim, x: np.ndarray, y: np.ndarray, alpha: float, target: flo
                                      "seeds_for_80")})  # fmt: skip
         return {**row, "verdict": "inconclusive"}
     p_welch, low, high = welch(x, y, alpha)
+    if claim.statistic == FOUND_REWARD:  # 0/1 per seed: Fisher's exact test of the shares
+        from scipy.stats import fisher_exact
+
+        found = [[int(x.sum()), n_a - int(x.sum())], [int(y.sum()), n_b - int(y.sum())]]
+        p_welch = float(fisher_exact(found).pvalue)
     p_tost = tost(x, y, claim.margin.value)
     difference = float(x.mean() - y.mean())
     spread = math.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2)
@@ -212,6 +217,8 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
         row["verdict"] = "inconclusive"  # the plan's first look is still to come
     row.update(stage=stage, level=level)
     row["test"] = f"TOST ±{m:g}" if c.direction == 0 else "Welch t"
+    if c.statistic == FOUND_REWARD and c.direction != 0:
+        row["test"] = "Fisher exact"
     row["expected"] = {1: "a > b", -1: "a < b", 0: f"|a - b| < {m:g}"}[c.direction]
     row.update(margin=m, chapter=c.chapter, section=c.section, figure=c.figure,
                statistic=c.statistic, paper=c.paper)  # fmt: skip
@@ -223,6 +230,17 @@ def _plan_key(experiment: str, test) -> tuple:
     return experiment, (ma, va), (mb, vb), test.statistic
 
 
+#: A statistic derived from the history: 1 from the first epoch in which one of
+#: the Teacher's episodes earned any reward, else 0. Its per-seed value is the
+#: one at the run's last epoch: 1 for a Teacher that ever found the reward.
+FOUND_REWARD = "teacher_found_reward"
+
+
+def _found_reward(runs: pd.DataFrame) -> pd.Series:
+    rewarded = runs["teacher_success_rate"].fillna(0) > 0
+    return rewarded.groupby(runs["run"]).cummax().astype(float)
+
+
 def _arm_values(table: pd.DataFrame, c: Claim, which: str, last: int) -> pd.Series:
     """One value per seed of arm ``which`` of claim ``c``, indexed by seed."""
     method, variant = c.arm(which)
@@ -230,6 +248,9 @@ def _arm_values(table: pd.DataFrame, c: Claim, which: str, last: int) -> pd.Seri
                  & (table.variant == variant)]  # fmt: skip
     if not len(runs):
         return pd.Series(dtype=float, index=pd.Index([], name="seed"))
+    if c.statistic == FOUND_REWARD:  # its value at the last epoch: found during the run
+        runs = runs.assign(**{FOUND_REWARD: _found_reward(runs)})
+        last = 1
     values = per_seed(runs, c.statistic, last)
     return values.droplevel(["experiment", "method", "variant"])
 

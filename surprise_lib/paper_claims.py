@@ -30,6 +30,7 @@ MARGINS = {
         "range the reward allows, stated before any run, as for the cart-pole",
     ),
     "force": Margin(0.1, "10 % of the mean |force| range, 0 to 1 (actions clipped to [-1, 1])"),
+    "success": Margin(0.1, "10 % of a share's range, 0 to 1"),
 }
 
 
@@ -99,11 +100,17 @@ def _c1() -> list[Claim]:
                     MARGINS[margin], "08_identical_agents", "Fig. 1",
                     "TRPO and PPO without a surprise bonus earn low returns",
                 ))  # fmt: skip
-    rows.append(Claim(
-        "C1 baselines fail", "halfcheetah", "teacher", "surprise/vime-reward",
-        "trpo/vime-reward", "teacher_return", 1, MARGINS["halfcheetah"],
-        "08_identical_agents", "Fig. 1", "the same on VIME's sparser HalfCheetah reward",
-    ))  # fmt: skip
+    # VIME's sparser reward pays only for forward progress and most epochs earn
+    # nothing, so the statistic is whether the Teacher found the reward at all
+    # (1 or 0 per seed; surprise_lib.analysis.FOUND_REWARD).
+    for ours in ("surprise", "ours"):
+        for baseline in ("trpo", "ppo"):
+            rows.append(Claim(
+                "C1 baselines fail", "halfcheetah", "teacher", f"{ours}/vime-reward",
+                f"{baseline}/vime-reward", "teacher_found_reward", 1, MARGINS["success"],
+                "08_identical_agents", "Fig. 1",
+                "the same on VIME's sparser HalfCheetah reward (share of seeds that find it)",
+            ))  # fmt: skip
     return rows
 
 

@@ -257,3 +257,24 @@ def test_claims_follow_a_plan_at_its_last_complete_stage() -> None:
     assert (fixed.n_a, fixed.stage, fixed.verdict) == (13, "", "reproduced")
     assert (staged.n_a, staged.stage, staged.verdict) == (10, "1 of 5", "inconclusive")
     assert staged.level == pytest.approx(level(plan, 1)) and staged.level < 1e-5
+
+
+def test_finding_vimes_sparse_reward_is_judged_by_fishers_exact_test():
+    from scipy.stats import fisher_exact
+
+    def runs(method, found):
+        # A run "finds" the reward once an epoch's success rate is above 0.
+        return pd.DataFrame([
+            {"experiment": "halfcheetah", "method": method, "variant": "vime-reward",
+             "seed": seed, "run": f"{method}/{seed}", "epoch": epoch,
+             "teacher_success_rate": 0.2 if hit and epoch >= 1 else 0.0}
+            for seed, hit in enumerate(found) for epoch in range(4)
+        ])  # fmt: skip
+
+    table = pd.concat([runs("surprise", [1, 1, 1, 1, 0]), runs("trpo", [0, 0, 0, 0, 0])])
+    rows = analysis.claims("unused", claim="C1 baselines fail", table=table)
+    row = rows[(rows.arm_a == "surprise/vime-reward") & (rows.arm_b == "trpo/vime-reward")]
+    row = row.iloc[0]
+    assert row.test == "Fisher exact" and (row.mean_a, row.mean_b) == (0.8, 0.0)
+    assert row.p_value == pytest.approx(fisher_exact([[4, 1], [0, 5]]).pvalue)
+    assert row.verdict == "reproduced"
