@@ -35,6 +35,7 @@ from surprise_lib.results import write_atomic
 from surprise_lib.runner import CHECKPOINT, Outcome, RunOptions, execute, inspect
 from surprise_lib.settings import flatten
 from surprise_lib.sweeps import RunSpec
+from surprise_lib.training import train
 
 BATCH_CHECKPOINT = "batch-checkpoint.pt"
 
@@ -130,7 +131,6 @@ def _save(path: Path, job: BatchJob, loop) -> None:
 def _train(job: BatchJob, out: Path, options: RunOptions, progress: bool) -> str:
     """Train the batch to its end (raises ``lifetime``'s stop as ``_Stopped``)."""
     import torch
-    from tqdm.auto import tqdm
 
     from surprise_lib.batching import BatchLoop
 
@@ -143,7 +143,7 @@ def _train(job: BatchJob, out: Path, options: RunOptions, progress: bool) -> str
     started = results.now()
     if saved is not None:
         loop.load_state_dict(saved)
-        began = f"resumed with its batch from epoch {len(loop.rows[0])}"
+        began = f"resumed with its batch from epoch {loop.epochs_done}"
     batch = {"name": job.name, "members": [str(s.path) for s in job.specs]}
     epochs = job.specs[0].config.epochs
 
@@ -153,20 +153,21 @@ def _train(job: BatchJob, out: Path, options: RunOptions, progress: bool) -> str
             runfolder.write_progress(run_dir, spec, view, status, started, batch=batch, **more)
 
     write("running")
-    last_saved = len(loop.rows[0])
+    last_saved = loop.epochs_done
+
+    def after_epoch(loop) -> None:
+        nonlocal last_saved
+        stopping = lifetime.stop_reason() is not None
+        if stopping or loop.epochs_done - last_saved >= options.checkpoint_every:
+            _save(checkpoint, job, loop)
+            last_saved = loop.epochs_done
+            if stopping and loop.epochs_done < epochs:
+                write("interrupted")
+                raise _Stopped
+            write("running")
+
     desc = f"{job.specs[0].config.experiment}: batch of {len(job.specs)}"
-    with tqdm(total=epochs, initial=last_saved, desc=desc, disable=not progress) as bar:
-        while len(loop.rows[0]) < epochs:
-            loop.epoch()
-            bar.update()
-            stopping = lifetime.stop_reason() is not None
-            if stopping or len(loop.rows[0]) - last_saved >= options.checkpoint_every:
-                _save(checkpoint, job, loop)
-                last_saved = len(loop.rows[0])
-                if stopping and len(loop.rows[0]) < epochs:
-                    write("interrupted")
-                    raise _Stopped
-                write("running")
+    train(loop, epochs, on_epoch=after_epoch, progress=progress, desc=desc)
     for m, run_dir in enumerate(dirs):
         view = _member_view(loop, m)
         policies = runfolder.save_final_policies(run_dir, view)

@@ -23,7 +23,6 @@ import numpy as np
 import pandas as pd
 import torch
 from torch.distributions import kl_divergence
-from tqdm.auto import tqdm
 
 from surprise_lib import checks
 from surprise_lib.batch_members import (
@@ -46,6 +45,7 @@ from surprise_lib.stacked_updates import (
     trpo_steps,
 )
 from surprise_lib.surprise import surprise_weight
+from surprise_lib.training import train
 
 
 def _mean(values: list[float]) -> float:
@@ -99,6 +99,10 @@ class BatchLoop:
         self.eta_student = [m.cfg.eta0_student for m in ms]
         self.student_fitted = False
         self.rows: list[list[dict[str, float]]] = [[] for _ in ms]
+
+    @property
+    def epochs_done(self) -> int:
+        return len(self.rows[0])
 
     def member_policies(self, m: int) -> dict[str, torch.nn.Module]:
         """Member ``m``'s current Teacher (and Student) policies as single-run modules."""
@@ -341,11 +345,7 @@ def run_batch(
         loop = BatchLoop(configs)
         cfg = configs[0]
         desc = f"{cfg.experiment}: {len(configs)} runs"
-        with tqdm(total=cfg.epochs, desc=desc, disable=not progress, leave=False) as bar:
-            for _ in range(cfg.epochs):
-                rows = loop.epoch()
-                bar.update()
-                bar.set_postfix(T=f"{_mean([r['teacher_return'] for r in rows]):.1f}")
+        train(loop, cfg.epochs, progress=progress, desc=desc)
         return loop.histories()
     finally:
         torch.set_num_threads(previous_threads)

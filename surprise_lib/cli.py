@@ -192,17 +192,13 @@ def _sweep(cmd: SweepCommand) -> int:
         shown = workers or "the cluster's"
         log(f"sweep {sweep.name}: {len(specs)} runs, {shown} workers, {cmd.backend}")
         where = {"workers": workers, "backend": cmd.backend, "address": cmd.address}
+        how = {**where, "options": cmd.options, "log": log, "progress": progress}
         if cmd.members > 1:
             from surprise_lib.batch_runner import run_batches
 
-            outcomes = run_batches(
-                specs, cmd.out, members=cmd.members, **where, options=cmd.options, log=log,
-                progress=progress,
-            )  # fmt: skip
+            outcomes = run_batches(specs, cmd.out, members=cmd.members, **how)
         else:
-            outcomes = run_all(
-                specs, cmd.out, **where, options=cmd.options, log=log, progress=progress
-            )
+            outcomes = run_all(specs, cmd.out, **how)
         bad = [o for o in outcomes if o.status not in ("done", "skipped")]
         log(f"sweep {sweep.name}: {len(outcomes) - len(bad)} finished, {len(bad)} not")
     for o in bad:

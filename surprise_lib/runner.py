@@ -38,6 +38,7 @@ from surprise_lib import backends, lifetime, results, runfolder
 from surprise_lib.costs import estimate_seconds
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.sweeps import RunSpec
+from surprise_lib.training import train
 
 __all__ = ["Outcome", "RunOptions", "State", "execute", "finished", "inspect", "run_all"]
 
@@ -121,14 +122,6 @@ def finished(spec: RunSpec, run_dir: Path) -> bool:
     return inspect(spec, run_dir).kind == "done"
 
 
-def _epoch_bar(spec: RunSpec, done: int, progress: bool):
-    from tqdm.auto import tqdm
-
-    c = spec.config
-    desc = f"{c.experiment}/{c.method}/{spec.variant}/seed{c.seed}"
-    return tqdm(total=c.epochs, initial=done, desc=desc, disable=not progress, leave=False)
-
-
 def _train(spec: RunSpec, run_dir: Path, options: RunOptions, state: State, progress: bool) -> str:
     """Train the run to its end (or until the process must stop: raises
     :class:`_Stop`); returns how it began ("" or "resumed from ...")."""
@@ -151,27 +144,31 @@ def _train(spec: RunSpec, run_dir: Path, options: RunOptions, state: State, prog
         runfolder.write_progress(run_dir, spec, loop, "running", started)
     snapshots = set(spec.snapshots)
     last_saved = len(loop.rows)
-    bar = _epoch_bar(spec, len(loop.rows), progress)
-    while len(loop.rows) < cfg.epochs:
-        if len(loop.rows) in snapshots:
-            runfolder.save_snapshot(run_dir, loop, len(loop.rows))
-        row = loop.epoch()
-        bar.update()
-        bar.set_postfix(
-            T=f"{row['teacher_return']:.1f}", S=f"{row.get('student_return', float('nan')):.1f}"
-        )
+
+    def snapshot_if_due() -> None:
+        if loop.epochs_done in snapshots:
+            runfolder.save_snapshot(run_dir, loop, loop.epochs_done)
+
+    def after_epoch(loop) -> None:
+        nonlocal last_saved
         stopping = lifetime.stop_reason() is not None
-        if stopping or len(loop.rows) - last_saved >= options.checkpoint_every:
+        if stopping or loop.epochs_done - last_saved >= options.checkpoint_every:
             runfolder.checkpoint(run_dir, spec, loop)
-            last_saved = len(loop.rows)
-            if stopping and len(loop.rows) < cfg.epochs:
+            last_saved = loop.epochs_done
+            if stopping and loop.epochs_done < cfg.epochs:
                 runfolder.write_progress(run_dir, spec, loop, "interrupted", started)
                 raise _Stop
             runfolder.write_progress(run_dir, spec, loop, "running", started)
+        if loop.epochs_done < cfg.epochs:
+            snapshot_if_due()
+
+    if loop.epochs_done < cfg.epochs:
+        snapshot_if_due()
+    desc = f"{cfg.experiment}/{cfg.method}/{spec.variant}/seed{cfg.seed}"
+    train(loop, cfg.epochs, on_epoch=after_epoch, progress=progress, desc=desc)
     if cfg.epochs in snapshots:
         runfolder.save_snapshot(run_dir, loop, cfg.epochs)
     final_policies = runfolder.save_final_policies(run_dir, loop)
-    bar.close()
     runfolder.write_progress(run_dir, spec, loop, "done", started, final_policies=final_policies)
     (run_dir / CHECKPOINT).unlink(missing_ok=True)
     return began

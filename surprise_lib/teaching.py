@@ -31,7 +31,6 @@ import numpy as np
 import pandas as pd
 import torch
 from gymnasium import spaces
-from tqdm.auto import tqdm
 
 from surprise_lib import checks, seeding
 from surprise_lib.agent import PolicyLearner
@@ -42,6 +41,7 @@ from surprise_lib.dynamics import GaussianDynamics
 from surprise_lib.policies import make_policy
 from surprise_lib.rollout import Batch, Sampler, make_vec_env
 from surprise_lib.surprise import shaped_reward, surprise_weight
+from surprise_lib.training import train
 
 __all__ = [
     "COLUMNS",
@@ -218,6 +218,10 @@ class TeachingLoop:
             student_env_steps=self.student_sampler.total_steps,
         )
 
+    @property
+    def epochs_done(self) -> int:
+        return len(self.rows)
+
     def history(self) -> pd.DataFrame:
         """The rows so far as a table with the columns of :func:`run`."""
         return pd.DataFrame(self.rows).reindex(columns=COLUMNS)
@@ -305,14 +309,7 @@ def run(cfg: TeachingConfig, progress: bool = True, torch_threads: int = 1) -> p
     try:
         loop = TeachingLoop(cfg)
         desc = f"{cfg.experiment}/{cfg.method}/seed {cfg.seed}"
-        with tqdm(total=cfg.epochs, desc=desc, disable=not progress, leave=False) as bar:
-            for _ in range(cfg.epochs):
-                row = loop.epoch()
-                bar.update()
-                bar.set_postfix(
-                    T=f"{row['teacher_return']:.1f}",
-                    S=f"{row.get('student_return', float('nan')):.1f}",
-                )
+        train(loop, cfg.epochs, progress=progress, desc=desc)
         return loop.history()
     finally:
         torch.set_num_threads(previous_threads)
