@@ -37,3 +37,25 @@ def test_notebook_is_stripped(path: Path) -> None:
     ]
     assert not dirty, f"{path.name} has outputs; clear them before committing:\n" + "\n".join(dirty)
     assert "widgets" not in nb.metadata, f"{path.name} stores widget state; clear it"
+
+
+# The book shows code in a column about 88 characters wide; notebooks/ruff.toml
+# formats the chapters at that width and no cell opts out of the formatter.
+CODE_WIDTH = 88
+NEVER_SHOWN = {"remove-cell", "remove-input"}
+
+
+@pytest.mark.parametrize("path", committed_notebooks(), ids=lambda p: p.name)
+def test_code_fits_the_page(path: Path) -> None:
+    nb = nbformat.read(path, as_version=4)
+    problems = []
+    for i, cell in enumerate(nb.cells):
+        if cell.cell_type != "code":
+            continue
+        for n, line in enumerate(cell.source.splitlines(), start=1):
+            if "fmt: skip" in line or "fmt: off" in line:
+                problems.append(f"cell {i} line {n} opts out of the formatter: {line.strip()}")
+            shown = not NEVER_SHOWN & set(cell.metadata.get("tags", []))
+            if shown and len(line) > CODE_WIDTH:
+                problems.append(f"cell {i} line {n} has {len(line)} characters: {line.strip()}")
+    assert not problems, f"{path.name}:\n" + "\n".join(problems)
