@@ -23,7 +23,7 @@ import pandas as pd
 
 from surprise_lib import seeding, sequential
 from surprise_lib.paper_claims import CLAIMS, MARGINS, Claim, Margin
-from surprise_lib.report import FIGURES, code_versions, describe, verdict_table
+from surprise_lib.report import FIGURES, code_versions, describe, titled, verdict_table
 from surprise_lib.sequential import Plan
 from surprise_lib.stats import (
     VERDICTS,
@@ -53,6 +53,7 @@ __all__ = [
     "per_seed",
     "replay",
     "success_rate",
+    "titled",
     "verdict_table",
     "wilson_interval",
 ]

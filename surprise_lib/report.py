@@ -10,9 +10,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+from pandas.io.formats.style import Styler
 
-__all__ = ["FIGURES", "code_versions", "describe", "verdict_table"]
+__all__ = ["FIGURES", "code_versions", "describe", "titled", "verdict_table"]
 
 
 def _p(p: float) -> str:
@@ -55,6 +57,34 @@ def verdict_table(rows: pd.DataFrame) -> pd.DataFrame:
                                       rows.get("level", [0.05] * len(rows)), strict=True)],
         "verdict": rows.verdict,
     }).set_index(["claim", "task", "who"])  # fmt: skip
+
+
+def _shown(x: object, digits: int) -> str:
+    """A number as a table shows it: whole numbers without decimals, others to
+    ``digits`` significant digits (large ones to the unit); anything else as is."""
+    if isinstance(x, float | np.floating) and np.isfinite(x):
+        if float(x).is_integer() and abs(x) < 1e15:
+            return f"{x:.0f}"
+        return f"{x:.{digits}g}" if abs(x) < 10**digits else f"{x:.0f}"
+    return str(x)
+
+
+def titled(table: pd.DataFrame | pd.Series | Styler, title: str, digits: int = 4) -> Styler:
+    """``table`` with ``title`` as its caption, as a chapter shows a table.
+
+    A Styler keeps its own formats; the numbers of a DataFrame or Series (and
+    of its index and columns) are shown by :func:`_shown`, missing ones as "–".
+    """
+    if isinstance(table, Styler):
+        return table.set_caption(title)
+    frame = table.to_frame() if isinstance(table, pd.Series) else table
+
+    def shown(x: object) -> str:
+        return _shown(x, digits)
+
+    styler = frame.style.format(shown, na_rep="–")
+    styler = styler.format_index(shown, axis=0).format_index(shown, axis=1)
+    return styler.set_caption(title)
 
 
 def describe(rows: pd.DataFrame) -> str:

@@ -257,3 +257,16 @@ def test_claims_follow_a_plan_at_its_last_complete_stage() -> None:
     assert (fixed.n_a, fixed.stage, fixed.verdict) == (13, "", "reproduced")
     assert (staged.n_a, staged.stage, staged.verdict) == (10, "1 of 5", "inconclusive")
     assert staged.level == pytest.approx(level(plan, 1)) and staged.level < 1e-5
+
+
+def test_titled_tables_carry_their_caption_and_plain_numbers() -> None:
+    frame = pd.DataFrame(
+        {0.005: [113.456, np.nan], 0.05: [2.0, 12345.6]},
+        index=pd.Index([0.001, 0.01], name="eta0_T"),
+    )
+    html = analysis.titled(frame, "Final Student return").to_html()
+    assert "<caption>Final Student return</caption>" in html
+    for shown in ("113.5", "12346", "0.005", "0.001", "–", ">2<"):
+        assert shown in html, shown
+    styled = analysis.titled(frame.style.format("{:.1f}"), "As styled").to_html()
+    assert "<caption>As styled</caption>" in styled and "113.5" in styled

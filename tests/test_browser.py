@@ -14,6 +14,7 @@ from pathlib import Path
 
 import browsers
 import pytest
+from page_fit import MATH_DONE_JS, OPEN_ALL_JS, OVERFLOW_JS
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 pytestmark = pytest.mark.browser
@@ -141,6 +142,20 @@ def test_every_page_loads_cleanly(open_page, toc_files: list[str]) -> None:
         page.close()
 
 
+def test_nothing_is_wider_than_the_page(open_page, toc_files: list[str]) -> None:
+    """On every page, equations and tables that do not fit the text column
+    scroll inside it, and every line of code fits its code box."""
+    opener, traffic = open_page
+    problems = []
+    for page_name in toc_files:
+        page = opener(f"{page_name}.html")
+        page.evaluate(MATH_DONE_JS)
+        page.evaluate(OPEN_ALL_JS)
+        problems += [f"{page_name}: {p}" for p in page.evaluate(OVERFLOW_JS)]
+        page.close()
+    assert not problems, "\n".join(problems)
+
+
 def test_sidebar_navigates(open_page) -> None:
     opener, traffic = open_page
     page = opener(INTRO)
@@ -207,8 +222,11 @@ def test_chapter_11_sliders_change_the_shown_cell(open_page) -> None:
     assert page.locator(".widget-slider:visible").count() == 2
     caption, image = _shown(page)
     assert caption.startswith("mountaincar-power: η0_T = 0.01, η0_S = 0.05"), caption
-    for slider, key, expected in ((0, "ArrowRight", "η0_T = 0.03, η0_S = 0.05"),
-                                  (1, "ArrowLeft", "η0_T = 0.03, η0_S = 0.005")):  # fmt: skip
+    steps = (
+        (0, "ArrowRight", "η0_T = 0.03, η0_S = 0.05"),
+        (1, "ArrowLeft", "η0_T = 0.03, η0_S = 0.005"),
+    )
+    for slider, key, expected in steps:
         _step(page, slider, key)
         page.wait_for_function(
             "want => [...document.querySelectorAll('.widget-html')].some("

@@ -1,0 +1,73 @@
+"""What on a built page is wider than the reader can see.
+
+``OVERFLOW_JS`` runs in the page (after every folded block is opened) and
+returns one line per problem:
+
+- a display equation or a table whose content reaches past the text column
+  without a scrolling box (``overflow-x: auto`` or ``scroll``) between them, or
+  that a box with ``overflow-x: hidden`` cuts off;
+- a line of code wider than its code box, which would make the reader scroll
+  sideways to read it.
+
+A scrolling box itself must fit the column. Positions are the rendered boxes
+(``getBoundingClientRect``) and content widths (``scrollWidth``), so what is
+measured is what is drawn.
+"""
+
+from __future__ import annotations
+
+OVERFLOW_JS = """
+() => {
+  const column = document.querySelector("main article") || document.querySelector("main");
+  const edge = column.getBoundingClientRect().right;
+  const name = el => {
+    const text = (el.innerText || el.textContent || "").trim().replace(/\\s+/g, " ");
+    return `${el.tagName.toLowerCase()} "${text.slice(0, 60)}"`;
+  };
+  const overflowX = el => getComputedStyle(el).overflowX;
+  const scrolls = el => ["auto", "scroll"].includes(overflowX(el));
+  const shown = el => el.getClientRects().length > 0;
+  const problems = [];
+  // Where the content of `el` ends on the right, and whether something cuts it off.
+  const fit = el => {
+    const box = el.getBoundingClientRect();
+    let right = scrolls(el) ? box.right : box.left + Math.max(box.width, el.scrollWidth);
+    for (let node = el.parentElement; node && node !== column; node = node.parentElement) {
+      const how = overflowX(node);
+      if (how === "visible") continue;
+      const outer = node.getBoundingClientRect();
+      if ((how === "hidden" || how === "clip") && right > outer.right + 1)
+        return `is cut off by ${name(node)} (${Math.round(right - outer.right)} px)`;
+      right = outer.right;  // a scrolling box shows its content within itself
+    }
+    return right > edge + 1
+      ? `reaches ${Math.round(right - edge)} px past the text column without a scrollbar`
+      : null;
+  };
+  const wide = [
+    ...document.querySelectorAll('main mjx-container[display="true"]'),
+    ...document.querySelectorAll("main div.math"),
+    ...document.querySelectorAll("main table"),
+  ];
+  for (const el of wide.filter(shown)) {
+    const problem = fit(el);
+    if (problem) problems.push(`${name(el)} ${problem}`);
+  }
+  for (const pre of [...document.querySelectorAll("main div.highlight pre")].filter(shown)) {
+    const excess = pre.scrollWidth - pre.clientWidth;
+    if (excess > 1) problems.push(`code ${name(pre)} is ${excess} px wider than its box`);
+    const problem = fit(pre);
+    if (problem) problems.push(`code box ${name(pre)} ${problem}`);
+  }
+  return problems;
+}
+"""
+
+# Open every folded block (hidden inputs, solutions), so that their content is measured.
+OPEN_ALL_JS = "() => document.querySelectorAll('main details').forEach(d => (d.open = true))"
+
+# Resolves once MathJax (when the page loads it) has typeset the page.
+MATH_DONE_JS = (
+    "() => (window.MathJax && MathJax.startup && MathJax.startup.promise)"
+    " ? MathJax.startup.promise.then(() => true) : true"
+)
