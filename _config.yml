@@ -82,6 +82,8 @@ sphinx:
   local_extensions:
     # Sphinx 7 writes some extensions' inline scripts twice; keep one copy.
     dedupe_inline_scripts: book/_ext
+    # Each figure a chapter draws: a numbered caption and alt text in words.
+    figure_captions: book/_ext
   config:
     # Static files (including the vendored JavaScript) live in book/_static.
     html_static_path:
@@ -89,6 +91,9 @@ sphinx:
     # Long equations and wide tables scroll instead of being cut off.
     html_css_files:
       - book.css
+    # Figures open at the size of the window when clicked.
+    html_js_files:
+      - enlarge.js
     # MathJax 3 from the local copy (a path relative to _static) instead of a CDN.
     mathjax_path: vendor/mathjax/tex-mml-chtml.js
     # On pages that embed widgets: RequireJS and the widgets HTML manager from

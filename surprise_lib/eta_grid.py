@@ -26,7 +26,7 @@ from surprise_lib import checks, plots
 from surprise_lib.analysis import compare, per_seed
 from surprise_lib.envs import EPISODE_STEPS, EXPERIMENTS, MOUNTAINCAR
 from surprise_lib.results import ResultsError, load
-from surprise_lib.sweeps import eta_grid_values
+from surprise_lib.sweeps import ETA_MULTIPLIERS, eta_grid_values
 
 __all__ = [
     "along_student_weight",
@@ -167,6 +167,9 @@ def _heat_map(ax, finals: pd.DataFrame, experiment: str, cell, title: str, cmap:
         ax.text(j, i, text, ha="center", va="center", fontsize=8, color=colour)
     i, j = etas_t.index(cell[0]), etas_s.index(cell[1])
     ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="black", lw=2.5))
+    paper = ETA_MULTIPLIERS.index(1.0)  # the paper's weights: a dashed inner outline
+    corner = (paper - 0.38, paper - 0.38)
+    ax.add_patch(Rectangle(corner, 0.76, 0.76, fill=False, ls="--", ec="0.2", lw=1.2))
     ax.set_xticks(range(len(etas_s)), [f"{v:g}" for v in etas_s], fontsize=8)
     ax.set_yticks(range(len(etas_t)), [f"{v:g}" for v in etas_t], fontsize=8)
     ax.set(xlabel="η0_S (Student's surprise weight)", ylabel="η0_T (Teacher's surprise weight)")
@@ -218,7 +221,7 @@ def cell_figure(
         (axes[1], "student_return", "Student", "Reds"),
         (axes[2], "teacher_return", "Teacher", "Blues"),
     ):
-        title = f"{who}'s final return, every cell"
+        title = f"{who}'s final return\n(solid: shown cell, dashed: paper's)"
         _heat_map(ax, finals[column], experiment, cell, title, cmap)
     fig.tight_layout()
     return fig

@@ -59,10 +59,19 @@ def _experiment_panel(runs: pd.DataFrame, experiment: str) -> w.VBox:
     etas_t, etas_s = eta_grid_values(experiment)
     start = (ETA_MULTIPLIERS.index(1.0),) * 2  # the paper's cell
     finals = {c: final_returns(runs, c) for c in ("student_return", "teacher_return")}
-    slider_t = w.SelectionSlider(options=[(f"{v:g}", v) for v in etas_t], index=start[0],
-                                 description="η0_T", continuous_update=True)  # fmt: skip
-    slider_s = w.SelectionSlider(options=[(f"{v:g}", v) for v in etas_s], index=start[1],
-                                 description="η0_S", continuous_update=True)  # fmt: skip
+    # The labels are maths, typeset by MathJax in the book and in JupyterLab.
+    slider_t, slider_s = (
+        w.SelectionSlider(
+            options=[(f"{v:g}", v) for v in etas],
+            index=index,
+            description=label,
+            continuous_update=True,
+        )
+        for etas, index, label in (
+            (etas_t, start[0], r"$\eta_{0,T}$"),
+            (etas_s, start[1], r"$\eta_{0,S}$"),
+        )
+    )
     rows = []
     for t in etas_t:
         cells = [

@@ -40,7 +40,7 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.colors import LogNorm, Normalize
 
-from surprise_lib import checks
+from surprise_lib import checks, figure_text
 
 # mean_std is named here too: the chapters call plots.mean_std.
 from surprise_lib.bands import BAND_WORDS, BANDS, band, mean_std, smooth_runs
@@ -127,8 +127,9 @@ _LINESTYLES = ("-", "--", ":", "-.")
 
 
 def style() -> None:
-    """Set the book's matplotlib defaults (dpi, a light grid, title and legend sizes)."""
+    """Set the book's matplotlib defaults; figures shown carry their words too."""
     mpl.rcParams.update(_RC)
+    figure_text.install()
 
 
 def quick() -> bool:

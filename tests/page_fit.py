@@ -71,3 +71,27 @@ MATH_DONE_JS = (
     "() => (window.MathJax && MathJax.startup && MathJax.startup.promise)"
     " ? MathJax.startup.promise.then(() => true) : true"
 )
+
+# One line per image that a reader cannot use: no alt text, or a file name as
+# alt text; a chapter's figure (an image in a cell's output) not in a numbered,
+# captioned figure; an image that does not open enlarged on click.
+FIGURES_JS = """
+() => {
+  const problems = [];
+  const named = img => (img.getAttribute("src") || "").split("/").pop().slice(0, 40);
+  for (const img of document.querySelectorAll("main img")) {
+    if (img.closest(".jupyter-widgets")) continue;  // the sliders' images: see chapter 11's test
+    const alt = (img.getAttribute("alt") || "").trim();
+    if (alt.length < 12 || /\\.(png|jpe?g|gif|svg|webp)$/i.test(alt) || alt.includes("_images/"))
+      problems.push(`image ${named(img)} has no alt text in words: "${alt}"`);
+    if (!img.classList.contains("enlargeable"))
+      problems.push(`image ${named(img)} does not enlarge on click`);
+    if (img.closest("div.cell_output") && !img.classList.contains("agent-animation")) {
+      const caption = img.closest("figure")?.querySelector("figcaption");
+      if (!caption || !/^Fig\\. [0-9.]+/.test(caption.innerText.trim()))
+        problems.push(`figure ${named(img)} has no numbered caption`);
+    }
+  }
+  return problems;
+}
+"""

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import browsers
 import pytest
-from page_fit import MATH_DONE_JS, OPEN_ALL_JS, OVERFLOW_JS
+from page_fit import FIGURES_JS, MATH_DONE_JS, OPEN_ALL_JS, OVERFLOW_JS
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 pytestmark = pytest.mark.browser
@@ -156,6 +156,33 @@ def test_nothing_is_wider_than_the_page(open_page, toc_files: list[str]) -> None
     assert not problems, "\n".join(problems)
 
 
+def test_figures_are_numbered_described_and_enlarge(open_page, toc_files: list[str]) -> None:
+    """Every image has alt text in words and opens enlarged; every figure a
+    chapter draws is numbered and captioned."""
+    opener, traffic = open_page
+    problems = []
+    for page_name in toc_files:
+        page = opener(f"{page_name}.html")
+        problems += [f"{page_name}: {p}" for p in page.evaluate(FIGURES_JS)]
+        page.close()
+    assert not problems, "\n".join(problems)
+
+
+def test_a_figure_opens_enlarged_and_closes(open_page) -> None:
+    opener, traffic = open_page
+    page = opener(CHAPTER_1)
+    figure = page.locator("main figure img.enlargeable").first
+    figure.scroll_into_view_if_needed()
+    small = figure.bounding_box()
+    figure.click()
+    big = page.locator(".figure-overlay img")
+    big.wait_for(state="visible")
+    assert big.get_attribute("alt") == figure.get_attribute("alt")
+    assert big.bounding_box()["width"] > small["width"]
+    page.keyboard.press("Escape")
+    big.wait_for(state="detached")
+
+
 def test_sidebar_navigates(open_page) -> None:
     opener, traffic = open_page
     page = opener(INTRO)
@@ -246,3 +273,26 @@ def test_chapter_11_sliders_change_the_shown_cell(open_page) -> None:
     assert new_image != image
     readouts = page.locator(".widget-slider:visible .widget-readout")
     assert [readouts.nth(i).inner_text() for i in range(2)] == ["0.005", "0.005"]
+    # Back on the first task, the cell chosen there before is shown again.
+    page.locator(".widget-dropdown:visible select").first.select_option("mountaincar-power")
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('.widget-html')].some("
+        "e => e.offsetParent !== null && e.innerText.startsWith('mountaincar-power'))"
+    )
+    caption, _ = _shown(page)
+    assert caption.startswith("mountaincar-power: η0_T = 0.03, η0_S = 0.005"), caption
+
+
+def test_chapter_11_slider_labels_are_maths(open_page) -> None:
+    """The two sliders are labelled with the weights' symbols, typeset by MathJax."""
+    opener, traffic = open_page
+    page = opener(CHAPTER_11)
+    page.wait_for_selector(".widget-slider:visible .noUi-handle")
+    labels = page.locator(".widget-slider:visible .widget-label")
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('.widget-slider .widget-label')]"
+        ".filter(e => e.offsetParent !== null && e.querySelector('mjx-container'))"
+        ".length >= 2"
+    )
+    assert labels.count() == 2
+    assert page.locator(".widget-slider .widget-label mjx-merror").count() == 0
