@@ -11,6 +11,8 @@ so the words always match what was drawn.
 
 from __future__ import annotations
 
+import builtins
+import io
 import re
 import unicodedata
 
@@ -82,22 +84,30 @@ def describe(fig: Figure) -> tuple[str, str]:
     return title, plain(description.rstrip(". ") + ".")
 
 
-def png(fig: Figure) -> bytes:
-    """``fig`` as the PNG a notebook shows, with its title and description."""
-    from IPython.core.pylabtools import print_figure
-
+def png(fig: Figure) -> bytes | None:
+    """``fig`` as the PNG a notebook shows (as IPython's inline backend draws
+    it), with its title and description; None for an empty figure."""
+    if not fig.axes and not fig.lines:
+        return None
     title, description = describe(fig)
-    return print_figure(fig, "png", metadata={"Title": title, "Description": description})
+    buffer = io.BytesIO()
+    fig.canvas.print_figure(
+        buffer,
+        format="png",
+        facecolor=fig.get_facecolor(),
+        edgecolor=fig.get_edgecolor(),
+        dpi=fig.dpi,
+        bbox_inches="tight",
+        metadata={"Title": title, "Description": description},
+    )
+    return buffer.getvalue()
 
 
 def install() -> bool:
     """Show every matplotlib figure of the running IPython kernel through
     :func:`png`; returns whether a kernel was there to install into."""
-    try:
-        from IPython import get_ipython
-    except ImportError:  # pragma: no cover - IPython is a dependency of the chapters
-        return False
-    shell = get_ipython()
+    get_ipython = getattr(builtins, "get_ipython", None)  # defined in a kernel
+    shell = get_ipython() if get_ipython is not None else None
     if shell is None:
         return False
     import matplotlib.pyplot as plt

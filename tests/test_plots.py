@@ -224,3 +224,27 @@ def test_state_map_into_given_axes():
     fig, (a, b) = plt.subplots(1, 2)
     out = plots.state_map(X, V, grid[:, 1], ax=b, label="force", title="mean action")
     assert out is b and b.get_title() == "mean action" and a.get_title() == ""
+
+
+def test_figures_carry_their_title_and_description() -> None:
+    import io
+
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from surprise_lib import figure_text
+
+    fig, (left, right) = plt.subplots(1, 2)
+    left.plot([0, 1], [0, 1], label="Teacher")
+    left.legend()
+    left.set(title="Returns", xlabel="epoch", ylabel=r"return at $\eta_{0,S}$")
+    right.imshow([[0, 1], [1, 0]])
+    fig.suptitle(r"The grid at $\eta_{0,T} = 0.01$")
+    title, description = figure_text.describe(fig)
+    assert title == r"The grid at $\eta_{0,T} = 0.01$"
+    assert description.startswith("Chart: The grid at η_0,T = 0.01. Panel 1: Returns;")
+    assert "vertical axis: return at η_0,S" in description and "legend: Teacher" in description
+    assert "Panel 2:" in description and "heat map" in description
+    text = Image.open(io.BytesIO(figure_text.png(fig))).text
+    assert text["Title"] == title and text["Description"] == description
+    plt.close(fig)
