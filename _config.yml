@@ -84,6 +84,9 @@ sphinx:
     dedupe_inline_scripts: book/_ext
     # Each figure a chapter draws: a numbered caption and alt text in words.
     figure_captions: book/_ext
+    # The chapters cite with links to an entry of the bibliography (#cite-<key>),
+    # which read the same in JupyterLab, where {cite} roles cannot be resolved.
+    citation_links: book/_ext
   config:
     # Static files (including the vendored JavaScript) live in book/_static.
     html_static_path:
@@ -119,6 +122,8 @@ sphinx:
     # Anchors on headings down to level 3, so pages can link to sections.
     myst_heading_anchors: 3
     bibtex_reference_style: author_year
+    # Each bibliography entry's id, the target of the chapters' citation links.
+    bibtex_cite_id: "cite-{key}"
     bibtex_default_style: plain
     # Plain, readable notebook outputs.
     nb_merge_streams: true

@@ -453,6 +453,23 @@ def test_chapter_runs_in_lab(open_notebook, lab: Lab) -> None:
     assert ":class: dropdown" not in notebook.inner_text()
 
 
+def test_citations_read_as_text_in_lab(open_notebook, lab: Lab) -> None:
+    """jupyterlab-myst cannot read the bibliography, so the chapters cite with
+    links: the authors and year read as text, and nothing says "not found"."""
+    cited = "04_trpo.ipynb"
+    links = re.findall(
+        r"\[([^\]]+)\]\(\.\./book/references\.md#cite-", (lab.root / cited).read_text()
+    )
+    assert links, f"{cited} cites nothing through the bibliography's links"
+    page = open_notebook(cited)
+    page.wait_for_selector(".jp-MarkdownCell .myst")
+    notebook = page.locator(".jp-NotebookPanel .jp-Notebook")
+    text = notebook.inner_text()
+    assert "Citation Not Found" not in text and "{cite" not in text
+    for name in set(links):
+        assert notebook.locator("a", has_text=name).count() >= 1, f"citation {name!r} not shown"
+
+
 def test_widgets_display_in_lab(open_notebook, lab: Lab) -> None:
     page = open_notebook(WIDGETS)
     saved = run_all(page, lab, WIDGETS)
