@@ -68,8 +68,8 @@ def _experiment_panel(runs: pd.DataFrame, experiment: str) -> w.VBox:
             continuous_update=True,
         )
         for etas, index, label in (
-            (etas_t, start[0], r"$\eta_{0,T}$"),
-            (etas_s, start[1], r"$\eta_{0,S}$"),
+            (etas_t, start[0], r"\(\eta_{0,T}\)"),
+            (etas_s, start[1], r"\(\eta_{0,S}\)"),
         )
     )
     rows = []

@@ -6,8 +6,8 @@ returns one line per problem:
 - a display equation or a table whose content reaches past the text column
   without a scrolling box (``overflow-x: auto`` or ``scroll``) between them, or
   that a box with ``overflow-x: hidden`` cuts off;
-- a line of code wider than its code box, which would make the reader scroll
-  sideways to read it.
+- a line of code (a cell's input or a code block, not an output) wider than
+  its code box, which would make the reader scroll sideways to read it.
 
 A scrolling box itself must fit the column. Positions are the rendered boxes
 (``getBoundingClientRect``) and content widths (``scrollWidth``), so what is
@@ -19,7 +19,9 @@ from __future__ import annotations
 OVERFLOW_JS = """
 () => {
   const column = document.querySelector("main article") || document.querySelector("main");
-  const edge = column.getBoundingClientRect().right;
+  // A cell tagged full-width may use the margin beside the text, up to main's edge.
+  const edgeOf = el => (el.closest(".tag_full-width") ? document.querySelector("main") : column)
+    .getBoundingClientRect().right;
   const name = el => {
     const text = (el.innerText || el.textContent || "").trim().replace(/\\s+/g, " ");
     return `${el.tagName.toLowerCase()} "${text.slice(0, 60)}"`;
@@ -40,6 +42,7 @@ OVERFLOW_JS = """
         return `is cut off by ${name(node)} (${Math.round(right - outer.right)} px)`;
       right = outer.right;  // a scrolling box shows its content within itself
     }
+    const edge = edgeOf(el);
     return right > edge + 1
       ? `reaches ${Math.round(right - edge)} px past the text column without a scrollbar`
       : null;
@@ -53,7 +56,9 @@ OVERFLOW_JS = """
     const problem = fit(el);
     if (problem) problems.push(`${name(el)} ${problem}`);
   }
-  for (const pre of [...document.querySelectorAll("main div.highlight pre")].filter(shown)) {
+  // Code (cell inputs and code blocks), not outputs: outputs may scroll.
+  const code = 'main div[class*="highlight-"]:not(.output) > div.highlight > pre';
+  for (const pre of [...document.querySelectorAll(code)].filter(shown)) {
     const excess = pre.scrollWidth - pre.clientWidth;
     if (excess > 1) problems.push(`code ${name(pre)} is ${excess} px wider than its box`);
     const problem = fit(pre);
@@ -74,7 +79,8 @@ MATH_DONE_JS = (
 
 # One line per image that a reader cannot use: no alt text, or a file name as
 # alt text; a chapter's figure (an image in a cell's output) not in a numbered,
-# captioned figure; an image that does not open enlarged on click.
+# captioned figure; an image that does not open enlarged on click (enlarge.js,
+# or a link to the image file, as Sphinx makes for an image shown scaled).
 FIGURES_JS = """
 () => {
   const problems = [];
@@ -84,7 +90,9 @@ FIGURES_JS = """
     const alt = (img.getAttribute("alt") || "").trim();
     if (alt.length < 12 || /\\.(png|jpe?g|gif|svg|webp)$/i.test(alt) || alt.includes("_images/"))
       problems.push(`image ${named(img)} has no alt text in words: "${alt}"`);
-    if (!img.classList.contains("enlargeable"))
+    const link = img.closest("a")?.getAttribute("href") || "";
+    const linked = /\\.(png|jpe?g|gif|svg|webp)$/i.test(link);
+    if (!img.classList.contains("enlargeable") && !linked)
       problems.push(`image ${named(img)} does not enlarge on click`);
     if (img.closest("div.cell_output") && !img.classList.contains("agent-animation")) {
       const caption = img.closest("figure")?.querySelector("figcaption");

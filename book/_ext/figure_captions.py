@@ -53,7 +53,10 @@ def caption_figures(app: Sphinx, doctree: nodes.document) -> None:
     for image in list(doctree.findall(nodes.image)):
         if not _in_cell_output(image):
             continue
-        words = _words(Path(app.env.relfn2path(image["uri"], docname)[1]))
+        # Before Sphinx collects the image its uri is "/<path from the source root>"; after,
+        # it is that path without the slash and the original is kept.
+        uri = image.get("original_uri", image["uri"])
+        words = _words(Path(app.env.relfn2path(uri, docname)[1]))
         if words is None:
             continue
         title, description = words
