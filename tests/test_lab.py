@@ -457,9 +457,9 @@ def test_citations_read_as_text_in_lab(open_notebook, lab: Lab) -> None:
     """jupyterlab-myst cannot read the bibliography, so the chapters cite with
     links: the authors and year read as text, and nothing says "not found"."""
     cited = "04_trpo.ipynb"
-    links = re.findall(
-        r"\[([^\]]+)\]\(\.\./book/references\.md#cite-", (lab.root / cited).read_text()
-    )
+    cells = nbformat.read(lab.root / cited, as_version=4).cells
+    markdown = "\n".join(c.source for c in cells if c.cell_type == "markdown")
+    links = re.findall(r"\[([^\]\n]+)\]\(\.\./book/references\.md#cite-", markdown)
     assert links, f"{cited} cites nothing through the bibliography's links"
     page = open_notebook(cited)
     page.wait_for_selector(".jp-MarkdownCell .myst")
