@@ -192,3 +192,14 @@ def test_framework_figure_is_published(book_html: Path) -> None:
     assert any(src.endswith("framework.png") for src in images), images
     for src in images:
         assert (book_html / "book" / src).resolve().is_file(), f"{src} not in the site"
+
+
+def test_every_table_a_cell_shows_has_a_title(book_html: Path, toc_files: list[str]) -> None:
+    """A table printed by a cell carries its own caption (``report.titled``)."""
+    untitled = []
+    for page in toc_files:
+        for i, table in enumerate(soup(book_html, page).select("div.cell_output table")):
+            caption = table.find("caption")
+            if caption is None or not caption.get_text(strip=True):
+                untitled.append(f"{page}: table {i + 1}")
+    assert not untitled, "tables without a title:\n" + "\n".join(untitled)
