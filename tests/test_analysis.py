@@ -278,3 +278,16 @@ def test_finding_vimes_sparse_reward_is_judged_by_fishers_exact_test():
     assert row.test == "Fisher exact" and (row.mean_a, row.mean_b) == (0.8, 0.0)
     assert row.p_value == pytest.approx(fisher_exact([[4, 1], [0, 5]]).pvalue)
     assert row.verdict == "reproduced"
+
+
+def test_titled_tables_carry_their_caption_and_plain_numbers() -> None:
+    frame = pd.DataFrame(
+        {0.005: [113.456, np.nan], 0.05: [2.0, 12345.6]},
+        index=pd.Index([0.001, 0.01], name="eta0_T"),
+    )
+    html = analysis.titled(frame, "Final Student return").to_html()
+    assert "<caption>Final Student return</caption>" in html
+    for shown in ("113.5", "12346", "0.005", "0.001", "–", ">2<"):
+        assert shown in html, shown
+    styled = analysis.titled(frame.style.format("{:.1f}"), "As styled").to_html()
+    assert "<caption>As styled</caption>" in styled and "113.5" in styled
