@@ -15,7 +15,9 @@ from surprise_lib.config import TeachingConfig
 from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
 
 __all__ = [
+    "BATCH_SHARE",
     "MEASURED_STEPS_PER_SECOND",
+    "batch_seconds",
     "REFERENCE_CPU",
     "estimate_seconds",
     "measured_speeds",
@@ -109,3 +111,18 @@ def estimate_seconds(
         if rate is None:
             rate = MEASURED_STEPS_PER_SECOND[(*key[:2], False)]
     return config.epochs * config.batch_size / rate
+
+
+#: Seconds per epoch of one member of a batch of k runs, as a share of a run
+#: alone's, on MountainCar: measured with ``benchmarks/batch.py`` on a 2-core AMD
+#: EPYC busy with other runs (the cart-pole shares are close; the ratios vary
+#: with the machine's load by about a third). Larger batches take the share of
+#: the largest size measured below them.
+BATCH_SHARE = {1: 2.0, 4: 0.8, 16: 0.6, 32: 0.5}
+
+
+def batch_seconds(config: TeachingConfig, members: int) -> float:
+    """Estimated single-core wall time of ``members`` runs like ``config`` trained
+    as one batch (:func:`surprise_lib.teaching.run_batch`)."""
+    share = BATCH_SHARE[max(k for k in BATCH_SHARE if k <= max(members, 1))]
+    return estimate_seconds(config) * members * share

@@ -22,6 +22,7 @@ import json
 import math
 import os
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from typing import Any
 
 import ipywidgets as w
@@ -30,12 +31,13 @@ import numpy as np
 import pandas as pd
 
 from surprise_lib import checks, plots
+from surprise_lib.batching import BatchLoop
 from surprise_lib.config import TeachingConfig
-from surprise_lib.costs import estimate_seconds
+from surprise_lib.costs import batch_seconds
 from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.eta_grid import LAST, cell_figure, final_returns, grid_runs, png
 from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, ETA_MULTIPLIERS, eta_grid_values
-from surprise_lib.teaching import TeachingLoop
+from surprise_lib.training import train
 
 __all__ = ["LIVE_LIMIT_SECONDS", "grid_explorer", "live_config", "live_control", "live_run"]
 
@@ -112,6 +114,7 @@ def live_config(
     student_env_kwargs: Mapping[str, Any] | None = None,
     seed: int = 0,
     limit_seconds: float = LIVE_LIMIT_SECONDS,
+    seeds: int = 1,
 ) -> TeachingConfig:
     """The configuration of a live run (``ours``; the paper's other settings).
 
@@ -119,7 +122,8 @@ def live_config(
     ``{"x_limit": 1.8}`` on Cart-Pole). Bad weights, epochs or keyword
     arguments raise the library's own ``ValueError``; a run estimated to take
     more than ``limit_seconds`` on one core raises one that names the
-    longest allowed length.
+    longest allowed length. ``seeds`` is how many seeds :func:`live_run` will
+    train beside each other in one batch (the estimate covers them all).
     """
     changes: dict[str, Any] = {"experiment": experiment, "method": "ours", "seed": seed,
                                "eta0_teacher": eta0_teacher, "eta0_student": eta0_student,
@@ -127,11 +131,12 @@ def live_config(
     if student_env_kwargs is not None:
         changes["student_env_kwargs"] = dict(student_env_kwargs)
     cfg = TeachingConfig.from_dict(changes)
-    cost = estimate_seconds(cfg)
+    cost = batch_seconds(cfg, checks.integer("seeds", seeds))
     if cost > checks.positive("limit_seconds", limit_seconds):
         most = max(1, math.floor(cfg.epochs * limit_seconds / cost))
         raise ValueError(
-            f"{epochs} epochs of {experiment} would take about {cost:.0f} s; the live control "
+            f"{epochs} epochs of {experiment} ({seeds} seed{'s' * (seeds > 1)}) would take "
+            f"about {cost:.0f} s; the live control "
             f"runs at most {limit_seconds:.0f} s here (at most {most} epochs). Longer runs: "
             f"`surprise-lib run` in a terminal."
         )
@@ -139,16 +144,23 @@ def live_config(
 
 
 def live_run(
-    cfg: TeachingConfig, on_epoch: Callable[[pd.DataFrame], None] | None = None
+    cfg: TeachingConfig,
+    on_epoch: Callable[[pd.DataFrame], None] | None = None,
+    seeds: int = 1,
 ) -> pd.DataFrame:
-    """Train ``cfg`` and return its history (the table of :func:`surprise_lib.teaching.run`);
-    ``on_epoch`` gets the history so far after every epoch."""
-    loop = TeachingLoop(cfg)
-    for _ in range(cfg.epochs):
-        loop.epoch()
-        if on_epoch is not None:
-            on_epoch(loop.history())
-    return loop.history()
+    """Train ``cfg`` with seeds ``cfg.seed`` .. ``cfg.seed + seeds - 1`` as one batch
+    (:func:`surprise_lib.teaching.run_batch`) and return their histories as one
+    table with a ``seed`` column; ``on_epoch`` gets that table so far after
+    every epoch."""
+    seeds = checks.integer("seeds", seeds)
+    loop = BatchLoop([replace(cfg, seed=cfg.seed + k) for k in range(seeds)])
+
+    def table(loop: BatchLoop) -> pd.DataFrame:
+        parts = [h.assign(seed=cfg.seed + k) for k, h in enumerate(loop.histories())]
+        return pd.concat(parts, ignore_index=True)
+
+    train(loop, cfg.epochs, on_epoch=None if on_epoch is None else lambda lp: on_epoch(table(lp)))
+    return table(loop)
 
 
 def _nearest_cell(experiment: str, cell: tuple[float, float]) -> tuple[float, float]:
@@ -163,18 +175,29 @@ def _nearest_cell(experiment: str, cell: tuple[float, float]) -> tuple[float, fl
 
 
 def live_figure(history: pd.DataFrame, cfg: TeachingConfig, grid: pd.DataFrame) -> plt.Figure:
-    """A live run's curves (solid), with the grid's nearest cell (dashed, mean
+    """A live run's curves (solid: the mean over its seeds, with their range
+    shaded when there are several), with the grid's nearest cell (dashed, mean
     over its seeds) when ``grid`` holds runs of the same experiment."""
     fig, ax = plt.subplots(figsize=(8, 3.6))
-    for column, colour, who in (("teacher_return", plots.TEACHER, "Teacher"),
-                                ("student_return", plots.STUDENT, "Student")):  # fmt: skip
-        ax.plot(history.epoch, history[column], color=colour, lw=2, label=f"{who} (this run)")
+    agents = (
+        ("teacher_return", plots.TEACHER, "Teacher"),
+        ("student_return", plots.STUDENT, "Student"),
+    )
+    seeds = history.seed.nunique() if "seed" in history else 1
+    for column, colour, who in agents:
+        by_epoch = history.groupby("epoch")[column]
+        mean = by_epoch.mean()
+        label = (
+            f"{who} (this run)" if seeds == 1 else f"{who} (mean of {seeds} seeds, range shaded)"
+        )
+        ax.plot(mean.index, mean.values, color=colour, lw=2, label=label)
+        if seeds > 1:
+            ax.fill_between(mean.index, by_epoch.min(), by_epoch.max(), color=colour, alpha=0.15)
     if not grid.empty:
         cell = _nearest_cell(cfg.experiment, (cfg.eta0_teacher, cfg.eta0_student))
         rows = grid[(grid.eta0_teacher == cell[0]) & (grid.eta0_student == cell[1])]
         rows = rows[rows.epoch <= max(cfg.epochs, 1)]
-        for column, colour, who in (("teacher_return", plots.TEACHER, "Teacher"),
-                                    ("student_return", plots.STUDENT, "Student")):  # fmt: skip
+        for column, colour, who in agents:
             mean = rows.groupby("epoch")[column].mean()
             label = f"{who}, grid η0_T = {cell[0]:g}, η0_S = {cell[1]:g}"
             ax.plot(mean.index, mean.values, color=colour, ls="--", lw=1.2, label=label)
@@ -208,6 +231,7 @@ def live_control(root: str | os.PathLike, experiment: str = "mountaincar-power")
     eta_s = w.FloatText(cfg0.eta0_student, description="η0_S", step=0.001)
     kwargs = w.Text("", description="Student", placeholder='e.g. {"x_limit": 1.8}; blank: the pair')
     epochs = w.BoundedIntText(30, min=1, max=1000, description="epochs")
+    seeds = w.BoundedIntText(4, min=1, max=8, description="seeds")
     button = w.Button(description="run", button_style="primary", icon="play")
     bar = w.IntProgress(0, min=0, max=1, description="epoch 0")
     message = w.HTML()
@@ -217,7 +241,7 @@ def live_control(root: str | os.PathLike, experiment: str = "mountaincar-power")
         message.value = ""
         try:
             cfg = live_config(chooser.value, eta_t.value, eta_s.value, epochs.value,
-                              _student_kwargs(kwargs.value))  # fmt: skip
+                              _student_kwargs(kwargs.value), seeds=seeds.value)  # fmt: skip
         except ValueError as err:
             message.value = f"<span style='color:#b00'>{_escape(err)}</span>"
             return
@@ -226,16 +250,17 @@ def live_control(root: str | os.PathLike, experiment: str = "mountaincar-power")
         bar.max, bar.value, button.disabled = cfg.epochs, 0, True
 
         def show(history: pd.DataFrame) -> None:
-            bar.value = len(history)
-            bar.description = f"epoch {len(history)}"
+            bar.value = int(history.epoch.max()) + 1
+            bar.description = f"epoch {bar.value}"
             image.value = png(live_figure(history, cfg, grid), colors=None)  # redrawn each epoch
 
         try:
-            history = live_run(cfg, show)
-            last = history.tail(LAST)
+            history = live_run(cfg, show, seeds=seeds.value)
+            last = history[history.epoch >= history.epoch.max() + 1 - LAST]
             message.value = (
                 f"done: Student {last.student_return.mean():.1f}, Teacher "
-                f"{last.teacher_return.mean():.1f} (mean of the last {len(last)} epochs)"
+                f"{last.teacher_return.mean():.1f} (mean of the last {last.epoch.nunique()} "
+                f"epochs of {seeds.value} seed{'s' * (seeds.value > 1)})"
             )
         finally:
             button.disabled = False
@@ -247,7 +272,7 @@ def live_control(root: str | os.PathLike, experiment: str = "mountaincar-power")
     chooser.observe(paper_weights, names="value")
     button.on_click(start)
     row1 = w.HBox([chooser, eta_t, eta_s])
-    row2 = w.HBox([kwargs, epochs, button, bar])
+    row2 = w.HBox([kwargs, epochs, seeds, button, bar])
     return w.VBox([row1, row2, message, image])
 
 

@@ -6,6 +6,7 @@ import gc
 import io
 import math
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import ipywidgets as w
@@ -21,7 +22,7 @@ from surprise_lib import eta_grid, explorer
 from surprise_lib.analysis import per_seed
 from surprise_lib.runner import execute
 from surprise_lib.sweeps import Sweep, Variant, eta_grid_values
-from surprise_lib.teaching import TeachingConfig, run
+from surprise_lib.teaching import TeachingConfig, run_batch
 
 torch.set_num_threads(1)
 EXPERIMENT = "mountaincar-power"
@@ -190,16 +191,19 @@ def test_live_config_refuses_long_runs_and_bad_students() -> None:
 def test_live_run_reports_every_epoch_and_equals_the_librarys_run() -> None:
     cfg = TeachingConfig(experiment=EXPERIMENT, method="ours", epochs=3, batch_size=200)
     seen: list[int] = []
-    history = explorer.live_run(cfg, lambda h: seen.append(len(h)))
-    assert seen == [1, 2, 3]
-    reference = run(cfg, progress=False)
+    history = explorer.live_run(cfg, lambda h: seen.append(len(h)), seeds=2)
+    assert seen == [2, 4, 6] and sorted(history.seed.unique()) == [0, 1]
+    reference = run_batch([replace(cfg, seed=1)], progress=False)[0]
     columns = [c for c in reference.columns if c != "wall_time_s"]
-    pd.testing.assert_frame_equal(history[columns], reference[columns])
+    one = history[history.seed == 1].reset_index(drop=True)
+    pd.testing.assert_frame_equal(one[columns], reference[columns])
+    with pytest.raises(ValueError, match=r"\(3 seeds\) would take about"):
+        explorer.live_config("halfcheetah-headangle", 0.001, 0.001, 40, seeds=3)
 
 
 def test_live_control_shows_errors_and_runs(grid_root: Path) -> None:
     box = explorer.live_control(grid_root, EXPERIMENT)
-    (chooser, eta_t, eta_s), (kwargs, epochs, button, bar) = (
+    (chooser, eta_t, eta_s), (kwargs, epochs, seeds, button, bar) = (
         box.children[0].children,
         box.children[1].children,
     )
@@ -212,9 +216,10 @@ def test_live_control_shows_errors_and_runs(grid_root: Path) -> None:
     button.click()
     assert "must be a JSON object" in message.value
     kwargs.value = ""
-    epochs.value = 2
+    epochs.value, seeds.value = 2, 3
     button.click()
     assert message.value.startswith("done:") and bar.value == bar.max == 2
+    assert "of 3 seeds" in message.value
     assert bytes(image.value).startswith(b"\x89PNG") and not button.disabled
     chooser.value = "cartpole-xlimit"
     assert (eta_t.value, eta_s.value) == (0.005, 0.005)  # that task's paper weights
