@@ -86,5 +86,6 @@ def version_figure(
                             label=name)  # fmt: skip
             ax.set(title=f"{experiment}: {who}", xlabel="epoch", ylabel="mean return")
             ax.legend(fontsize="small")
+    fig.suptitle(f"Mean return per epoch: {labels[1]} against {labels[0]}")
     fig.tight_layout()
     return fig
