@@ -33,9 +33,11 @@ import json, resource, sys, time, torch
 torch.set_num_threads(1)
 from surprise_lib.batching import BatchLoop
 from surprise_lib.teaching import TeachingConfig, TeachingLoop
-experiment, members, warmup, epochs = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+experiment = sys.argv[1]
+members, warmup, epochs = (int(a) for a in sys.argv[2:5])
 def config(seed):
-    return TeachingConfig(experiment=experiment, seed=seed, method="surprise" if seed % 4 == 3 else "ours")
+    method = "surprise" if seed % 4 == 3 else "ours"
+    return TeachingConfig(experiment=experiment, seed=seed, method=method)
 loop = TeachingLoop(config(0)) if members == 0 else BatchLoop([config(s) for s in range(members)])
 for _ in range(warmup):
     loop.epoch()
