@@ -39,6 +39,13 @@ from surprise_lib.training import train
 
 BATCH_CHECKPOINT = "batch-checkpoint.pt"
 
+#: A batch holds at most this many environment steps per epoch over all its
+#: members (20 classic-task runs, 4 HalfCheetah runs): beyond it TRPO's stacked
+#: tensors outgrow the processor's caches and each member trains slower than
+#: alone (measured: a HalfCheetah member's TRPO step took 0.5 s per epoch in a
+#: batch of 4 and 1.4 s in a batch of 16).
+MAX_BATCH_STEPS = 20_000
+
 
 @dataclass(frozen=True)
 class BatchJob:
@@ -64,9 +71,10 @@ def _batch_key(spec: RunSpec) -> str:
 
 
 def group(specs: list[RunSpec], members: int) -> list[BatchJob]:
-    """The specs in batches of at most ``members`` runs that may share one; runs
-    with policy snapshots each form a batch of their own. The grouping depends
-    only on the specs, so the same sweep always forms the same batches."""
+    """The specs in batches of at most ``members`` runs that may share one (and
+    at most :data:`MAX_BATCH_STEPS` environment steps per epoch); runs with
+    policy snapshots each form a batch of their own. The grouping depends only
+    on the specs, so the same sweep always forms the same batches."""
     if members < 1:
         raise ValueError(f"--members must be at least 1, got {members}")
     by_key: dict[str, list[RunSpec]] = {}
@@ -76,7 +84,8 @@ def group(specs: list[RunSpec], members: int) -> list[BatchJob]:
     jobs = []
     for key in sorted(by_key):
         runs = by_key[key]
-        jobs += [BatchJob(tuple(runs[i : i + members])) for i in range(0, len(runs), members)]
+        size = max(1, min(members, MAX_BATCH_STEPS // runs[0].config.batch_size))
+        jobs += [BatchJob(tuple(runs[i : i + size])) for i in range(0, len(runs), size)]
     return jobs
 
 

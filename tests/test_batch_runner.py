@@ -119,3 +119,9 @@ def test_batches_are_formed_from_runs_that_may_share_one() -> None:
     assert [j.name for j in group(list(reversed(specs)), members=4)] == [j.name for j in jobs]
     with pytest.raises(ValueError, match="--members must be at least 1, got 0"):
         group(specs, members=0)
+    # HalfCheetah's 5000 steps per epoch: at most four members to a batch.
+    cheetahs = [
+        RunSpec(TeachingConfig(experiment="halfcheetah-headangle", seed=s, epochs=2), "v")
+        for s in range(10)
+    ]
+    assert [len(j.specs) for j in group(cheetahs, members=16)] == [4, 4, 2]
