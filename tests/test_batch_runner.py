@@ -53,7 +53,8 @@ def reference(path: Path) -> dict[str, pd.DataFrame]:
 
 def test_a_batched_sweep_writes_every_members_folder(tmp_path: Path) -> None:
     path, out = sweep_file(tmp_path), tmp_path / "out"
-    assert main(["sweep", str(path), "--out", str(out), "--members", "3", "--workers", "1"]) == 0
+    # Two batches (of three runs and of one) on a pool of two processes.
+    assert main(["sweep", str(path), "--out", str(out), "--members", "3", "--workers", "2"]) == 0
     alone = reference(path)
     names = set()
     for run in RUNS:
