@@ -176,7 +176,7 @@ def _sweep(cmd: SweepCommand) -> int:
         raise ValueError(f"--members must be at least 1, got {cmd.members}")
     workers = cmd.workers or (None if cmd.address else os.cpu_count() or 1)
     if cmd.dry_run:
-        _dry_run(specs, cmd.out, workers)
+        _dry_run(specs, cmd.out, workers, cmd.members)
         return 0
     log_path = cmd.out / "logs" / f"{sweep.name}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -206,7 +206,7 @@ def _sweep(cmd: SweepCommand) -> int:
     return 1 if bad else 0
 
 
-def _dry_run(specs, out: Path, workers: int | None) -> None:
+def _dry_run(specs, out: Path, workers: int | None, members: int = 1) -> None:
     """Each run's folder and estimated minutes (or "done"), then the total still to run.
 
     A run's speed is the median of the finished runs of its kind (environment,
@@ -233,6 +233,11 @@ def _dry_run(specs, out: Path, workers: int | None) -> None:
     line += f"about {hours:.1f} core-hours"
     if workers is not None and todo:
         line += f" ({hours / min(workers, len(todo)):.1f} h on {workers} workers)"
+    if members > 1 and todo:
+        from surprise_lib.costs import BATCH_SHARE
+
+        share = BATCH_SHARE[max(k for k in BATCH_SHARE if k <= members)]
+        line += f"; in batches of up to {members}, about {hours * share:.1f} core-hours"
     print(line)
     if todo and local:
         kinds = {speed_key(s.config) for s in todo}
