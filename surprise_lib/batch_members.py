@@ -64,7 +64,8 @@ def check_batchable(configs: list[TeachingConfig]) -> None:
         seen[key] = i
 
 
-def _dynamics(cfg: TeachingConfig, envs, stream) -> GaussianDynamics:
+def dynamics_model(cfg: TeachingConfig, envs, stream) -> GaussianDynamics:
+    """A run's dynamics model for ``envs``' spaces, seeded from ``stream``."""
     act_space = envs.single_action_space
     discrete = isinstance(act_space, spaces.Discrete)
     return GaussianDynamics(
@@ -92,8 +93,8 @@ class Member:
         self.student = self.clone_generator = None
         self.teacher_model = self.student_model = None
         if cfg.has_student:
-            self.teacher_model = _dynamics(cfg, envs, streams["teacher_model"])
-            self.student_model = _dynamics(cfg, envs, streams["student_model"])
+            self.teacher_model = dynamics_model(cfg, envs, streams["teacher_model"])
+            self.student_model = dynamics_model(cfg, envs, streams["student_model"])
             with seeding.torch_seeded(streams["student_init"]):
                 self.student = make_policy(obs_space, act_space, cfg.student.policy_hidden)
             self.clone_generator = seeding.torch_generator(streams["clone_batches"])

@@ -26,18 +26,16 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 import torch
-from gymnasium import spaces
 
 from surprise_lib import checks, seeding
 from surprise_lib.agent import PolicyLearner
+from surprise_lib.batch_members import dynamics_model
 from surprise_lib.batching import COLUMNS, run_batch
 from surprise_lib.bc import behaviour_clone
 from surprise_lib.config import METHODS, PAPER_SETTINGS, PaperSettings, TeachingConfig
-from surprise_lib.dynamics import GaussianDynamics
 from surprise_lib.policies import make_policy
 from surprise_lib.rollout import Batch, Sampler, make_vec_env
 from surprise_lib.surprise import shaped_reward, surprise_weight
@@ -57,18 +55,6 @@ __all__ = [
 
 def _mean(values: list[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
-
-
-def _dynamics(cfg: TeachingConfig, envs: gym.vector.VectorEnv, stream) -> GaussianDynamics:
-    act_space = envs.single_action_space
-    discrete = isinstance(act_space, spaces.Discrete)
-    return GaussianDynamics(
-        envs.single_observation_space.shape[0],
-        int(act_space.n) if discrete else act_space.shape[0],
-        discrete_actions=discrete,
-        settings=cfg.dynamics,
-        seed=seeding.int_seed(stream),
-    )
 
 
 def _fit_inputs(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -121,8 +107,8 @@ class TeachingLoop:
         if cfg.has_student:
             student_envs = make_vec_env(cfg.env_id, cfg.num_envs, **cfg.student_env_kwargs)
             _check_same_spaces(cfg, teacher_envs, student_envs)
-            self.teacher_model = _dynamics(cfg, teacher_envs, streams["teacher_model"])
-            self.student_model = _dynamics(cfg, student_envs, streams["student_model"])
+            self.teacher_model = dynamics_model(cfg, teacher_envs, streams["teacher_model"])
+            self.student_model = dynamics_model(cfg, student_envs, streams["student_model"])
             self.student_sampler = Sampler(
                 student_envs,
                 streams["student_actions"],
