@@ -158,8 +158,11 @@ def claims(
     :func:`surprise_lib.sweeps.load_plans`) is judged at the plan's last
     complete stage, on that stage's seeds, at the level of its boundary
     instead of ``alpha``; column ``stage`` says which ("2 of 5"; empty
-    without a plan) and ``level`` gives the level used. Without ``plans``
-    every row is judged at ``alpha``.
+    without a plan) and ``level`` gives the level used; ``registered`` says
+    whether a plan test follows the row. A row no plan test follows reads
+    the arms a plan runs at that plan's last complete stage, but at
+    ``alpha`` (a secondary comparison). Without ``plans`` every row is
+    judged at ``alpha`` on every seed there is.
 
     Each arm gives one number per seed, the mean of the claim's statistic over
     the run's last ``last`` epochs (:func:`per_seed`). Columns: ``claim``
@@ -189,34 +192,45 @@ def claims(
         raise ValueError(f"power must be in (0, 1), got {power!r}")
     if table is None:
         table = results.load(results_dir)
-    followed = {_plan_key(p.experiment, t): p for p in plans or () for t in p.tests}
-    rows = [_claim_row(c, table, last, alpha, power, followed) for c in chosen]
+    plans = tuple(plans or ())
+    followed = {_plan_key(p.experiment, t): p for p in plans for t in p.tests}
+    rows = [_claim_row(c, table, last, alpha, power, followed, plans) for c in chosen]
     order = ["claim", "task", "who", "arm_a", "arm_b", "n_a", "n_b", "mean_a", "sd_a",
              "mean_b", "sd_b", "difference", "ci_low", "ci_high", "p_value", "test", "verdict",
              "expected", "margin", "p_welch", "p_tost", "power", "seeds_for_80", "chapter",
-             "section", "figure", "statistic", "paper", "stage", "level"]  # fmt: skip
+             "section", "figure", "statistic", "paper", "stage", "level",
+             "registered"]  # fmt: skip
     return pd.DataFrame(rows)[order]
 
 
 def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: float,
-               followed: dict) -> dict:  # fmt: skip
-    """One row of :func:`claims`: claim ``c`` judged over ``table``."""
+               followed: dict, plans: tuple[Plan, ...]) -> dict:  # fmt: skip
+    """One row of :func:`claims`: claim ``c`` judged over ``table``.
+
+    A comparison no plan test follows, with an arm that a plan runs, reads
+    that arm at the plan's last complete stage too (so its seeds do not grow
+    with a half-run stage), but at ``alpha``: it is a secondary comparison,
+    and ``registered`` is False."""
     a, b = (_arm_values(table, c, which, last) for which in ("a", "b"))
     stage, level = "", alpha
     plan = followed.get((c.task, c.arm("a"), c.arm("b"), c.statistic))
-    if plan is not None:
-        k, n = sequential.stage_of(plan, a, b)
+    source, ran = (plan, (True, True)) if plan is not None else _running_plan(plans, c)
+    if source is not None:
+        if plan is not None:
+            k, n = sequential.stage_of(plan, a, b)
+        else:  # the plan's stage: complete in every arm it runs
+            k, n = _plan_stage(source, table)
         if k:  # before the first look, the seeds there are shown, not judged
-            a, b = a[a.index < n], b[b.index < n]
-        stage = f"{k} of {len(plan.stages)}"
-        level = sequential.level(plan, k) if k else alpha
+            a, b = (v[v.index < n] if r else v for v, r in zip((a, b), ran, strict=True))
+        stage = f"{k} of {len(source.stages)}"
+        level = sequential.level(plan, k) if plan is not None and k else alpha
     x, y = (v.dropna().to_numpy(float) for v in (a, b))
     m = c.margin.value
     row = {"claim": c.claim, "task": c.task, "who": c.who, "arm_a": c.arm_a,
            "arm_b": c.arm_b, **_judge(c, x, y, level, power)}  # fmt: skip
-    if plan is not None and not k:
+    if source is not None and not k:
         row["verdict"] = "inconclusive"  # the plan's first look is still to come
-    row.update(stage=stage, level=level)
+    row.update(stage=stage, level=level, registered=plan is not None)
     row["test"] = f"TOST ±{m:g}" if c.direction == 0 else "Welch t"
     if c.statistic == FOUND_REWARD and c.direction != 0:
         row["test"] = "Fisher exact"
@@ -224,6 +238,27 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
     row.update(margin=m, chapter=c.chapter, section=c.section, figure=c.figure,
                statistic=c.statistic, paper=c.paper)  # fmt: skip
     return row
+
+
+def _running_plan(plans: tuple[Plan, ...], c: Claim) -> tuple[Plan | None, tuple[bool, bool]]:
+    """The plan whose tests run an arm of ``c`` on its task, if any, and which
+    of the two arms it runs."""
+    for p in plans:
+        arms = {arm for t in p.tests for arm in t.arms()}
+        ran = (c.arm("a") in arms, c.arm("b") in arms)
+        if p.experiment == c.task and any(ran):
+            return p, ran
+    return None, (False, False)
+
+
+def _plan_stage(plan: Plan, table: pd.DataFrame) -> tuple[int, int]:
+    """The last stage of ``plan`` finished in every arm it runs, and its seeds."""
+    runs = table[table.experiment == plan.experiment]
+    seeds = runs.groupby(["method", "variant"]).seed.unique()
+    arms = {arm for t in plan.tests for arm in t.arms()}
+    done = [pd.Series(0, index=seeds.get(arm, [])) for arm in arms]
+    ks = [sequential.stage_of(plan, d, d) for d in done]
+    return min(ks)
 
 
 def _plan_key(experiment: str, test) -> tuple:

@@ -25,11 +25,13 @@ def _num(x: float) -> str:
     return f"{x:+.3g}" if abs(x) < 1 else f"{x:+.1f}"
 
 
-def _stage(stage: str, level: float) -> str:
+def _stage(stage: str, level: float, registered: bool = True) -> str:
     if not stage:
         return ""
     if stage.startswith("0 "):
         return f"before stage 1 (of {stage.split()[-1]})"
+    if not registered:
+        return f"{stage}, not a plan test ({_p(level)})"
     return f"{stage} ({_p(level)})"
 
 
@@ -52,9 +54,11 @@ def verdict_table(rows: pd.DataFrame) -> pd.DataFrame:
                                  in zip(rows.difference, rows.ci_low, rows.ci_high, strict=True)],
         "p (Welch)": rows.p_welch.map(_p), "p (TOST)": rows.p_tost.map(_p),
         "test": rows.test,
-        "plan stage (level)": [_stage(st, lv) for st, lv
+        "plan stage (level)": [_stage(st, lv, reg) for st, lv, reg
                                in zip(rows.get("stage", [""] * len(rows)),
-                                      rows.get("level", [0.05] * len(rows)), strict=True)],
+                                      rows.get("level", [0.05] * len(rows)),
+                                      rows.get("registered", [True] * len(rows)),
+                                      strict=True)],
         "verdict": rows.verdict,
     }).set_index(["claim", "task", "who"])  # fmt: skip
 

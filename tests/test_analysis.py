@@ -259,6 +259,30 @@ def test_claims_follow_a_plan_at_its_last_complete_stage() -> None:
     assert staged.level == pytest.approx(level(plan, 1)) and staged.level < 1e-5
 
 
+def test_a_comparison_no_plan_test_follows_is_read_at_the_plans_stage_but_at_5_percent():
+    """The Student row of a plan that tests only Teachers: its arms' seeds grow
+    with the plan's stages, so it is read at the last complete stage (seeds
+    past it are left out), at the fixed level, and marked as not registered."""
+    from surprise_lib.sequential import Plan, PlanTest
+
+    rng = np.random.default_rng(4)
+    rows = [dict(experiment="mountaincar-power", method=method, variant="default",
+                 seed=seed, epoch=0, student_return=rng.normal(loc, 1.0),
+                 teacher_mean_abs_action=rng.normal(0.5, 0.1))
+            for method, loc in (("ours", 30.0), ("surprise", 0.0)) for seed in range(13)]
+    table = pd.DataFrame(rows)  # fmt: skip
+    test = PlanTest("C3", "force", "teacher", "teacher_mean_abs_action", "ours", "surprise",
+                    direction="greater", margin=0.1, primary=True)  # fmt: skip
+    plan = Plan("mountaincar-power", (test,), stage_size=10, max_seeds=50)
+    student, teacher = (analysis.claims("unused", claim=claim, table=table, plans=[plan]).iloc[0]
+                        for claim in ("C2 Students alike", "C3"))  # fmt: skip
+    assert (student.n_a, student.stage, student.level) == (10, "1 of 5", 0.05)
+    assert not student.registered and teacher.registered
+    assert student.verdict == "contradicted"  # 30 apart, beyond the margin of 10
+    shown = analysis.verdict_table(pd.DataFrame([student, teacher]))
+    assert shown["plan stage (level)"].str.contains("not a plan test").sum() == 1
+
+
 def test_finding_vimes_sparse_reward_is_judged_by_fishers_exact_test():
     from scipy.stats import fisher_exact
 
