@@ -266,11 +266,20 @@ def test_a_comparison_no_plan_test_follows_is_read_at_the_plans_stage_but_at_5_p
     from surprise_lib.sequential import Plan, PlanTest
 
     rng = np.random.default_rng(4)
-    rows = [dict(experiment="mountaincar-power", method=method, variant="default",
-                 seed=seed, epoch=0, student_return=rng.normal(loc, 1.0),
-                 teacher_mean_abs_action=rng.normal(0.5, 0.1))
-            for method, loc in (("ours", 30.0), ("surprise", 0.0)) for seed in range(13)]
-    table = pd.DataFrame(rows)  # fmt: skip
+    rows = [
+        dict(
+            experiment="mountaincar-power",
+            method=method,
+            variant="default",
+            seed=seed,
+            epoch=0,
+            student_return=rng.normal(loc, 1.0),
+            teacher_mean_abs_action=rng.normal(0.5, 0.1),
+        )
+        for method, loc in (("ours", 30.0), ("surprise", 0.0))
+        for seed in range(13)
+    ]
+    table = pd.DataFrame(rows)
     test = PlanTest("C3", "force", "teacher", "teacher_mean_abs_action", "ours", "surprise",
                     direction="greater", margin=0.1, primary=True)  # fmt: skip
     plan = Plan("mountaincar-power", (test,), stage_size=10, max_seeds=50)
