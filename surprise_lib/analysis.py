@@ -155,12 +155,13 @@ def claims(
 
     A comparison that a pre-registered plan follows (``plans``: the
     :class:`~surprise_lib.sequential.Plan`\ s of the plan files, see
-    :func:`surprise_lib.sweeps.load_plans`) is judged at the plan's last
-    complete stage, on that stage's seeds, at the level of its boundary
-    instead of ``alpha``; column ``stage`` says which ("2 of 5"; empty
-    without a plan) and ``level`` gives the level used; ``registered`` says
+    :func:`surprise_lib.sweeps.load_plans`) is judged at the plan's
+    stopping stage (its first deciding look, else its last complete stage:
+    :func:`~surprise_lib.sequential.stopping_stage`), on that stage's seeds,
+    at the level of its boundary instead of ``alpha``; column ``stage`` says
+    which ("2 of 5"; empty without a plan) and ``level`` gives the level used; ``registered`` says
     whether a plan test follows the row. A row no plan test follows reads
-    the arms a plan runs at that plan's last complete stage, but at
+    the arms a plan runs at that plan's stopping stage, but at
     ``alpha`` (a secondary comparison). Without ``plans`` every row is
     judged at ``alpha`` on every seed there is.
 
@@ -208,7 +209,7 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
     """One row of :func:`claims`: claim ``c`` judged over ``table``.
 
     A comparison no plan test follows, with an arm that a plan runs, reads
-    that arm at the plan's last complete stage too (so its seeds do not grow
+    that arm at the plan's stopping stage too (so its seeds do not grow
     with a half-run stage), but at ``alpha``: it is a secondary comparison,
     and ``registered`` is False."""
     a, b = (_arm_values(table, c, which, last) for which in ("a", "b"))
@@ -216,10 +217,7 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
     plan = followed.get((c.task, c.arm("a"), c.arm("b"), c.statistic))
     source, ran = (plan, (True, True)) if plan is not None else _running_plan(plans, c)
     if source is not None:
-        if plan is not None:
-            k, n = sequential.stage_of(plan, a, b)
-        else:  # the plan's stage: complete in every arm it runs
-            k, n = _plan_stage(source, table)
+        k, n = sequential.stopping_stage(source, table)
         if k:  # before the first look, the seeds there are shown, not judged
             a, b = (v[v.index < n] if r else v for v, r in zip((a, b), ran, strict=True))
         stage = f"{k} of {len(source.stages)}"
@@ -249,16 +247,6 @@ def _running_plan(plans: tuple[Plan, ...], c: Claim) -> tuple[Plan | None, tuple
         if p.experiment == c.task and any(ran):
             return p, ran
     return None, (False, False)
-
-
-def _plan_stage(plan: Plan, table: pd.DataFrame) -> tuple[int, int]:
-    """The last stage of ``plan`` finished in every arm it runs, and its seeds."""
-    runs = table[table.experiment == plan.experiment]
-    seeds = runs.groupby(["method", "variant"]).seed.unique()
-    arms = {arm for t in plan.tests for arm in t.arms()}
-    done = [pd.Series(0, index=seeds.get(arm, [])) for arm in arms]
-    ks = [sequential.stage_of(plan, d, d) for d in done]
-    return min(ks)
 
 
 def _plan_key(experiment: str, test) -> tuple:

@@ -28,7 +28,9 @@ two arms with Welch's t-test and the TOST equivalence test at the test's
 undecided at the last stage is *inconclusive*.
 
 A plan's sweep stops when its ``primary`` test is decided, or at
-``max_seeds``; its other tests are read at the same looks.
+``max_seeds``; its other tests are read at the same looks. Seeds run past
+the stage that decided it (ahead of the look, or by hand) change nothing:
+the plan is read at its first deciding look (:func:`stopping_stage`).
 """
 
 from __future__ import annotations
@@ -52,8 +54,8 @@ __all__ = [
     "level",
     "look",
     "plan_from_dict",
-    "stage_of",
     "stage_seeds",
+    "stopping_stage",
 ]
 
 KINDS = ("difference", "equivalence")
@@ -200,13 +202,6 @@ def _arm(stats: pd.Series, plan: Plan, method: str, variant: str) -> pd.Series:
         return stats.iloc[:0]
 
 
-def stage_of(plan: Plan, a: pd.Series, b: pd.Series) -> tuple[int, int]:
-    """The last stage whose seeds both arms (per-seed values indexed by seed)
-    have all finished, and its seeds per arm; (0, 0) before the first."""
-    done = [k for k, n in enumerate(plan.stages, 1) if _complete(a, b, n)]
-    return (done[-1], plan.stages[done[-1] - 1]) if done else (0, 0)
-
-
 def level(plan: Plan, stage: int) -> float:
     """The two-sided nominal level of the look after ``stage`` (its boundary as a
     p-value: a test at this level is a crossing)."""
@@ -214,41 +209,63 @@ def level(plan: Plan, stage: int) -> float:
 
 
 def look(plan: Plan, table: pd.DataFrame) -> pd.DataFrame:
-    """Each test of ``plan`` at the last complete stage of ``table`` (the
-    long table of :func:`surprise_lib.results.load`): one row per test with
-    the stage, seeds per arm, difference, p-values, z, boundary and decision
-    (one of :data:`surprise_lib.stats.VERDICTS`, or "continue" while an
-    undecided test has stages left)."""
-    rows = []
-    for test in plan.tests:
-        values = per_seed(table, test.statistic, last=test.last)
-        (ma, va), (mb, vb) = test.arms()
-        a_all, b_all = _arm(values, plan, ma, va), _arm(values, plan, mb, vb)
-        stage, n = stage_of(plan, a_all, b_all)
-        row: dict[str, Any] = {
-            "claim": test.claim, "label": test.label, "kind": test.kind,
-            "primary": test.primary, "stage": stage, "stages": len(plan.stages),
-            "n_a": n, "n_b": n,
-        }  # fmt: skip
-        if stage == 0:
-            rows.append({**row, "decision": "continue"})
-            continue
-        x = a_all[a_all.index < n].to_numpy(float)
-        y = b_all[b_all.index < n].to_numpy(float)
-        alpha = level(plan, stage)
-        p_welch, _, _ = welch(x, y, alpha)
-        p_tost = tost(x, y, test.margin)
-        diff = float(x.mean() - y.mean())
-        z = math.copysign(norm.isf(p_welch / 2), diff) if p_welch < 1 else 0.0
-        decision = decide(test.sign, diff, p_welch, p_tost, alpha)
-        if decision == "inconclusive" and stage < len(plan.stages):
-            decision = "continue"
-        rows.append({**row, "difference": diff, "p_value": p_welch, "tost_p": p_tost, "z": z,
-                     "boundary": plan.bounds[stage - 1], "nominal_p": alpha,
-                     "decision": decision})  # fmt: skip
-    return pd.DataFrame(rows)
+    """Each test of ``plan`` at its stopping stage in ``table`` (the long table
+    of :func:`surprise_lib.results.load`; see :func:`stopping_stage`): one row
+    per test with the stage, seeds per arm, difference, p-values, z, boundary
+    and decision (one of :data:`surprise_lib.stats.VERDICTS`, or "continue"
+    while an undecided test has stages left)."""
+    stage, n = stopping_stage(plan, table)
+    return pd.DataFrame([_look_at(plan, test, table, stage, n) for test in plan.tests])
 
 
-def _complete(a: pd.Series, b: pd.Series, n: int) -> bool:
-    need = set(range(n))
-    return need <= set(a.index) and need <= set(b.index)
+def stopping_stage(plan: Plan, table: pd.DataFrame) -> tuple[int, int]:
+    """The stage at which ``plan`` is read, and its seeds per arm; (0, 0) before
+    the first.
+
+    Only stages that every arm of the plan has finished count. The plan stops
+    at the first of them whose look decides its primary test; seeds of later
+    stages (run ahead, or by hand) change nothing. Until then it is read at
+    its last complete stage."""
+    done = _complete_stages(plan, table)
+    primary = next(t for t in plan.tests if t.primary)
+    for k in done:
+        row = _look_at(plan, primary, table, k, plan.stages[k - 1])
+        if row["decision"] not in ("continue", "inconclusive"):
+            return k, plan.stages[k - 1]
+    return (done[-1], plan.stages[done[-1] - 1]) if done else (0, 0)
+
+
+def _complete_stages(plan: Plan, table: pd.DataFrame) -> list[int]:
+    """The stages whose seeds every arm of the plan's tests has finished."""
+    runs = table[table.experiment == plan.experiment]
+    seeds = runs.groupby(["method", "variant"]).seed.unique()
+    arms = {arm for t in plan.tests for arm in t.arms()}
+    have = [set(seeds.get(arm, [])) for arm in arms]
+    return [k for k, n in enumerate(plan.stages, 1) if all(set(range(n)) <= h for h in have)]
+
+
+def _look_at(plan: Plan, test: PlanTest, table: pd.DataFrame, stage: int, n: int) -> dict:
+    """One test of ``plan`` at ``stage`` (its seeds 0 .. n - 1)."""
+    row: dict[str, Any] = {
+        "claim": test.claim, "label": test.label, "kind": test.kind,
+        "primary": test.primary, "stage": stage, "stages": len(plan.stages),
+        "n_a": n, "n_b": n,
+    }  # fmt: skip
+    if stage == 0:
+        return {**row, "decision": "continue"}
+    values = per_seed(table, test.statistic, last=test.last)
+    (ma, va), (mb, vb) = test.arms()
+    a_all, b_all = _arm(values, plan, ma, va), _arm(values, plan, mb, vb)
+    x = a_all[a_all.index < n].to_numpy(float)
+    y = b_all[b_all.index < n].to_numpy(float)
+    alpha = level(plan, stage)
+    p_welch, _, _ = welch(x, y, alpha)
+    p_tost = tost(x, y, test.margin)
+    diff = float(x.mean() - y.mean())
+    z = math.copysign(norm.isf(p_welch / 2), diff) if p_welch < 1 else 0.0
+    decision = decide(test.sign, diff, p_welch, p_tost, alpha)
+    if decision == "inconclusive" and stage < len(plan.stages):
+        decision = "continue"
+    return {**row, "difference": diff, "p_value": p_welch, "tost_p": p_tost, "z": z,
+            "boundary": plan.bounds[stage - 1], "nominal_p": alpha,
+            "decision": decision}  # fmt: skip

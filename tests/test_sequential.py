@@ -66,10 +66,14 @@ def test_look_decides_only_on_complete_stages() -> None:
     assert plan.stages == (5, 10)
     rng = np.random.default_rng(0)
     far = _table(list(100 + rng.standard_normal(10)), list(rng.standard_normal(10)))
+    # A hundred standard deviations apart: the first look already decides, and
+    # the plan stops there although stage 2's seeds exist too.
     row = look(plan, far).iloc[0]
-    assert (row.stage, row.n_a, row.decision) == (2, 10, "reproduced")
+    assert (row.stage, row.n_a, row.decision) == (1, 5, "reproduced")
     # Nine seeds of one arm: only stage 1 is complete, and only its seeds count.
-    row = look(plan, far[~((far.method == "ours") & (far.seed == 9))]).iloc[0]
+    other = np.random.default_rng(5)
+    close = _table(list(0.5 + other.standard_normal(10)), list(other.standard_normal(10)))
+    row = look(plan, close[~((close.method == "ours") & (close.seed == 9))]).iloc[0]
     assert (row.stage, row.n_a, row.n_b) == (1, 5, 5)
     # The other direction is a contradiction.
     row = look(_plan(direction="less"), far).iloc[0]
@@ -81,6 +85,25 @@ def test_look_decides_only_on_complete_stages() -> None:
     assert look(narrow, same).iloc[0].decision == "inconclusive"
     assert look(narrow, same[same.seed < 5]).iloc[0].decision == "continue"
     assert look(_plan(direction="greater", margin=5.0), same).iloc[0].decision == "equivalent"
+
+
+def test_a_plan_is_read_at_its_first_deciding_look() -> None:
+    """Stages run past the look that decided (ahead of it, or by hand) change
+    nothing: a difference that the first look shows, and that later seeds
+    would wash out, stays decided at stage 1; without a crossing the plan is
+    read at its last complete stage."""
+    from surprise_lib.sequential import stopping_stage
+
+    plan = _plan(direction="greater")
+    first = list(50 + np.arange(5.0)) + [-50.0 + s for s in range(5)]
+    other = list(np.arange(5.0)) + list(np.arange(5.0))
+    table = _table(first, other)
+    assert stopping_stage(plan, table) == (1, 5)
+    row = look(plan, table).iloc[0]
+    assert (row.stage, row.decision) == (1, "reproduced")
+    # Two arms alike, with a margin too narrow to show it: read at stage 2.
+    flat = _table(list(np.arange(10.0)), list(np.arange(10.0)))
+    assert stopping_stage(_plan(direction="greater", margin=0.01), flat) == (2, 10)
 
 
 def test_equivalence_needs_both_one_sided_tests() -> None:
