@@ -153,17 +153,13 @@ def claims(
     r"""The verdict table: one row per comparison of :data:`CLAIMS`, judged
     over the runs in ``results_dir``.
 
-    A comparison that a pre-registered plan follows (``plans``: the
-    :class:`~surprise_lib.sequential.Plan`\ s of the plan files, see
-    :func:`surprise_lib.sweeps.load_plans`) is judged at the plan's
-    stopping stage (its first deciding look, else its last complete stage:
-    :func:`~surprise_lib.sequential.stopping_stage`), on that stage's seeds,
-    at the level of its boundary instead of ``alpha``; column ``stage`` says
-    which ("2 of 5"; empty without a plan) and ``level`` gives the level used; ``registered`` says
-    whether a plan test follows the row. A row no plan test follows reads
-    the arms a plan runs at that plan's stopping stage, but at
-    ``alpha`` (a secondary comparison). Without ``plans`` every row is
-    judged at ``alpha`` on every seed there is.
+    A comparison that a plan test follows (``plans``, from
+    :func:`surprise_lib.sweeps.load_plans`) is judged on the seeds of the plan's
+    :func:`~surprise_lib.sequential.stopping_stage`, at its boundary's level;
+    a row no plan test follows reads the arms a plan runs at that stage too,
+    but at ``alpha``. Columns ``stage`` ("2 of 5"; empty without a plan),
+    ``level`` and ``registered`` (a plan test follows the row) say which.
+    Without ``plans`` every row is judged at ``alpha`` on every seed.
 
     Each arm gives one number per seed, the mean of the claim's statistic over
     the run's last ``last`` epochs (:func:`per_seed`). Columns: ``claim``

@@ -97,6 +97,15 @@ class PlanCommand:
 
 
 @dataclass
+class CompactCommand:
+    """Pack the history of every finished run under a results folder into
+    history.csv.gz (read back transparently, about a third of the size)."""
+
+    out: tyro.conf.Positional[Path] = Path("results")
+    """results folder"""
+
+
+@dataclass
 class StatusCommand:
     """A table of the runs under a results folder."""
 
@@ -280,6 +289,24 @@ def _status(cmd: StatusCommand) -> int:
     return 0
 
 
+def _compact(cmd: CompactCommand) -> int:
+    from surprise_lib import results
+
+    plain = {
+        d: (d / results.HISTORY).stat().st_size
+        for d in (results.run_dirs(cmd.out) if cmd.out.is_dir() else [])
+        if (d / results.HISTORY).exists()
+    }
+    packed = results.compact(cmd.out)
+    before = sum(plain[d] for d in packed)
+    after = sum((d / results.PACKED_HISTORY).stat().st_size for d in packed)
+    print(
+        f"packed {len(packed)} histories under {cmd.out}: "
+        f"{before / 2**20:.2f} MiB -> {after / 2**20:.2f} MiB"
+    )
+    return 0
+
+
 def _plan(cmd: PlanCommand) -> int:
     from surprise_lib import results
     from surprise_lib.sequential import look
@@ -318,6 +345,7 @@ def main(argv: list[str] | None = None) -> int:
                 "sweep": SweepCommand,
                 "status": StatusCommand,
                 "plan": PlanCommand,
+                "compact": CompactCommand,
             },
             args=argv,
             prog="surprise-lib",
@@ -325,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         commands = {
             RunCommand: _run, SweepCommand: _sweep, StatusCommand: _status, PlanCommand: _plan,
+            CompactCommand: _compact,
         }  # fmt: skip
         code = commands[type(cmd)](cmd)
         sys.stdout.flush()  # inside the try: a closed pipe is reported here, not at exit

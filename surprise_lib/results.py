@@ -4,7 +4,9 @@ A run's folder (``<out>/<experiment>/<method>/<variant>/seed<k>/``) holds
 
 - ``config.json``: the full :class:`~surprise_lib.teaching.TeachingConfig`,
   enough to rerun it exactly;
-- ``history.csv``: the per-epoch table of :func:`surprise_lib.teaching.run`;
+- ``history.csv``: the per-epoch table of :func:`surprise_lib.teaching.run`
+  (``history.csv.gz`` once :func:`compact` has packed a finished run: the
+  same bytes, gzip-compressed, read back transparently);
 - ``manifest.json``: status (pending, running, done, failed, interrupted),
   what made the run (library version, code fingerprint, git commit and
   whether the tree was dirty, versions of torch, numpy, gymnasium and
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import datetime
 import functools
+import gzip
 import hashlib
 import io
 import json
@@ -228,15 +231,37 @@ def upgrade_changes(changes: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+HISTORY = "history.csv"
+#: A finished run's history after :func:`compact`: the same text, gzip-compressed.
+PACKED_HISTORY = "history.csv.gz"
+
+
+def has_history(run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds a history, plain or packed."""
+    return any((Path(run_dir) / name).exists() for name in (HISTORY, PACKED_HISTORY))
+
+
+def _history_bytes(run_dir: Path) -> tuple[Path, bytes]:
+    """The history's text as written (the plain file first, else the packed one)."""
+    plain, packed = Path(run_dir) / HISTORY, Path(run_dir) / PACKED_HISTORY
+    try:
+        return plain, plain.read_bytes()
+    except FileNotFoundError:
+        pass
+    try:
+        return packed, gzip.decompress(packed.read_bytes())
+    except FileNotFoundError:
+        raise ResultsError(f"{plain}: missing") from None
+    except (OSError, EOFError, gzip.BadGzipFile) as err:
+        raise ResultsError(f"{packed}: not a readable gzip file ({err})") from None
+
+
 def read_history(run_dir: Path, manifest: dict[str, Any]) -> pd.DataFrame:
-    """``history.csv``, checked against the manifest's hash and epoch count."""
+    """``history.csv`` (or its packed ``history.csv.gz``), checked against the
+    manifest's hash and epoch count."""
     from surprise_lib.teaching import COLUMNS
 
-    path = Path(run_dir) / "history.csv"
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise ResultsError(f"{path}: missing") from None
+    path, data = _history_bytes(run_dir)
     if manifest.get("history_sha256") not in (None, sha256(data)):
         raise ResultsError(
             f"{path}: its contents do not match the manifest's hash (truncated, edited or "
@@ -255,6 +280,37 @@ def read_history(run_dir: Path, manifest: dict[str, Any]) -> pd.DataFrame:
     if len(table) and table.epoch.tolist() != list(range(len(table))):
         raise ResultsError(f"{path}: epochs are not 0, 1, 2, ... in order")
     return table
+
+
+def compact(root: str | os.PathLike) -> list[Path]:
+    """Pack the ``history.csv`` of every finished run under ``root`` into
+    ``history.csv.gz`` (about a third of the size); returns the folders packed.
+
+    A history is packed only once it reads back whole against its manifest,
+    the packed file is written atomically and checked byte for byte before
+    the plain one is removed, and the gzip header carries no time stamp, so
+    packing the same history twice gives the same bytes. Runs still running,
+    interrupted or failed keep their plain file (a resumed run rewrites it).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise ResultsError(f"{root}: no such results folder")
+    packed = []
+    for run_dir in run_dirs(root):
+        plain = run_dir / HISTORY
+        if not plain.exists():
+            continue
+        manifest = read_manifest(run_dir)
+        if manifest["status"] != "done":
+            continue
+        read_history(run_dir, manifest)  # whole and vouched for, or an error naming it
+        data = plain.read_bytes()
+        write_atomic(run_dir / PACKED_HISTORY, gzip.compress(data, compresslevel=9, mtime=0))
+        if gzip.decompress((run_dir / PACKED_HISTORY).read_bytes()) != data:
+            raise ResultsError(f"{run_dir / PACKED_HISTORY}: does not read back as {plain}")
+        plain.unlink()
+        packed.append(run_dir)
+    return packed
 
 
 def read_run(run_dir: Path) -> tuple[dict[str, Any], TeachingConfig, pd.DataFrame]:
@@ -276,7 +332,7 @@ def run_dirs(root: Path) -> list[Path]:
 
 
 # What a run writes before its first manifest (or keeps after losing it).
-_RUN_FILES = ("config.json", "history.csv", "checkpoint.pt", "run.lock")
+_RUN_FILES = ("config.json", HISTORY, PACKED_HISTORY, "checkpoint.pt", "run.lock")
 
 
 def orphan_dirs(root: Path) -> dict[Path, list[str]]:

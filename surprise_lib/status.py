@@ -57,7 +57,7 @@ def status_table(root: str | os.PathLike) -> pd.DataFrame:
             status = manifest["status"]
             history = (
                 results.read_history(run_dir, manifest)
-                if (run_dir / "history.csv").exists()
+                if results.has_history(run_dir)
                 else pd.DataFrame()
             )
         except ResultsError as err:

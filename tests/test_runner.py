@@ -309,6 +309,42 @@ def test_corrupt_partial_or_foreign_files_are_named(tmp_path: Path) -> None:
         results.load(tmp_path)
 
 
+def test_compact_packs_finished_histories_that_read_back_the_same(tmp_path: Path) -> None:
+    """`surprise-lib compact` gzips a finished run's history.csv: the table, the
+    hash check and the runner's skip are unchanged, packing is idempotent and
+    byte-stable, an unfinished run keeps its plain file, and a packed file that
+    is damaged is named."""
+    import gzip
+
+    from surprise_lib.cli import main
+
+    s, unfinished = spec(), spec(seed=1)
+    execute(s, tmp_path)
+    execute(unfinished, tmp_path)
+    before = results.load(tmp_path)
+    manifest = json.loads((tmp_path / unfinished.path / "manifest.json").read_text())
+    (tmp_path / unfinished.path / "manifest.json").write_text(
+        json.dumps({**manifest, "status": "interrupted"})
+    )
+    assert main(["compact", str(tmp_path)]) == 0
+    run_dir = tmp_path / s.path
+    assert not (run_dir / "history.csv").exists()
+    packed = (run_dir / "history.csv.gz").read_bytes()
+    assert (tmp_path / unfinished.path / "history.csv").exists()  # not finished: kept
+    after = results.load(tmp_path)
+    pd.testing.assert_frame_equal(after, before[before.seed == s.config.seed])
+    assert results.compact(tmp_path) == []  # nothing left to pack
+    assert execute(s, tmp_path).status == "skipped"  # the runner still knows it is done
+    (run_dir / "history.csv.gz").write_bytes(gzip.compress(b"epoch\n0\n", mtime=0))
+    with pytest.raises(ResultsError, match=r"history\.csv\.gz.*hash"):
+        results.load(tmp_path)
+    (run_dir / "history.csv.gz").write_bytes(packed[:20])
+    with pytest.raises(ResultsError, match=r"history\.csv\.gz.*not a readable gzip"):
+        results.load(tmp_path)
+    (run_dir / "history.csv.gz").write_bytes(packed)
+    results.load(tmp_path)
+
+
 def test_checkpoint_of_another_config_is_refused(tmp_path: Path) -> None:
     s = spec()
     run_dir = tmp_path / s.path
