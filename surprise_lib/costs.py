@@ -74,7 +74,9 @@ def measured_speeds(
     Keyed like :data:`MEASURED_STEPS_PER_SECOND`; each value is (median speed,
     number of runs). With ``cpu``, only runs whose manifest names that CPU
     model count (a speed measured on another machine says little about this
-    one). Folders that cannot be read as a finished run are left out.
+    one). Runs trained in a batch are left out: their wall time is the whole
+    batch's, not a run alone's. So are folders that cannot be read as a
+    finished run.
     """
     from surprise_lib import results
 
@@ -84,6 +86,8 @@ def measured_speeds(
         try:
             manifest = results.read_manifest(run_dir)
             if manifest["status"] != "done" or (cpu is not None and manifest.get("cpu") != cpu):
+                continue
+            if manifest.get("batch"):
                 continue
             config = results.read_config(run_dir, manifest)
         except results.ResultsError:

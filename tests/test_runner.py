@@ -606,6 +606,12 @@ def test_measured_speeds_come_from_finished_runs_on_one_cpu(tmp_path: Path, caps
     speed, runs = speeds[speed_key(first.config)]
     assert runs == 1 and speed == pytest.approx(200 / manifest["wall_time_s"])
     assert measured_speeds(out, cpu="no such cpu") == {} == measured_speeds(tmp_path / "none")
+    # A run trained in a batch: its wall time is the batch's, not a run alone's.
+    batched = spec(2, "cartpole", epochs=2, batch_size=100)
+    assert execute(batched, out).status == "done"
+    path = out / batched.path / "manifest.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), "batch": {"name": "b"}}))
+    assert measured_speeds(out)[speed_key(first.config)][1] == 1
     sweep_file = tmp_path / "two.toml"
     sweep_file.write_text(
         'name = "two"\nexperiments = ["cartpole"]\nmethods = ["ours", "trpo"]\n'
