@@ -215,6 +215,22 @@ def _sweep(cmd: SweepCommand) -> int:
     return 1 if bad else 0
 
 
+def _batched_hours(todo, out: Path, cpu: str, speeds, members: int) -> str:
+    """The dry run's batched total: each kind's share measured from this CPU's
+    finished batched runs where there are some, else the benchmark's table."""
+    from surprise_lib.costs import BATCH_SHARE, estimate_seconds, measured_batch_shares, speed_key
+
+    shares = measured_batch_shares(out, cpu=cpu)
+    table = BATCH_SHARE[max(k for k in BATCH_SHARE if k <= members)]
+    seconds = sum(
+        estimate_seconds(s.config, speeds) * shares.get(speed_key(s.config), (table,))[0]
+        for s in todo
+    )
+    measured = sum(speed_key(s.config) in shares for s in todo)
+    how = f" ({measured} of {len(todo)} at shares measured on this CPU)" if measured else ""
+    return f"; in batches of up to {members}, about {seconds / 3600:.1f} core-hours{how}"
+
+
 def _dry_run(specs, out: Path, workers: int | None, members: int = 1) -> None:
     """Each run's folder and estimated minutes (or "done"), then the total still to run.
 
@@ -243,10 +259,7 @@ def _dry_run(specs, out: Path, workers: int | None, members: int = 1) -> None:
     if workers is not None and todo:
         line += f" ({hours / min(workers, len(todo)):.1f} h on {workers} workers)"
     if members > 1 and todo:
-        from surprise_lib.costs import BATCH_SHARE
-
-        share = BATCH_SHARE[max(k for k in BATCH_SHARE if k <= members)]
-        line += f"; in batches of up to {members}, about {hours * share:.1f} core-hours"
+        line += _batched_hours(todo, out, cpu, speeds, members)
     print(line)
     if todo and local:
         kinds = {speed_key(s.config) for s in todo}

@@ -18,6 +18,7 @@ __all__ = [
     "BATCH_SHARE",
     "MEASURED_STEPS_PER_SECOND",
     "batch_seconds",
+    "measured_batch_shares",
     "REFERENCE_CPU",
     "estimate_seconds",
     "measured_speeds",
@@ -123,6 +124,44 @@ def estimate_seconds(
 #: with the machine's load by about a third). Larger batches take the share of
 #: the largest size measured below them.
 BATCH_SHARE = {1: 2.0, 4: 0.8, 16: 0.6, 32: 0.5}
+
+
+def measured_batch_shares(
+    root: str | Path, *, cpu: str | None = None
+) -> dict[SpeedKey, tuple[float, int]]:
+    """Per kind of run: a batched member's seconds per step as a share of a run
+    alone's, both medians over the finished runs under ``root`` (on ``cpu``
+    only, when given), and the number of batched runs behind it.
+
+    A batched run's manifest holds the whole batch's wall time; each member's
+    share of it is that over the batch's size. Kinds without finished runs of
+    both sorts are left out.
+    """
+    from surprise_lib import results
+
+    alone = measured_speeds(root, cpu=cpu)
+    batched: dict[SpeedKey, list[float]] = {}
+    root = Path(root)
+    for run_dir in results.run_dirs(root) if root.is_dir() else []:
+        try:
+            manifest = results.read_manifest(run_dir)
+            batch = manifest.get("batch") or {}
+            if manifest["status"] != "done" or len(batch.get("members", ())) < 2:
+                continue
+            if cpu is not None and manifest.get("cpu") != cpu:
+                continue
+            config = results.read_config(run_dir, manifest)
+        except results.ResultsError:
+            continue
+        wall = manifest.get("wall_time_s")
+        if isinstance(wall, int | float) and wall > 0:
+            steps = (manifest.get("epochs_done") or config.epochs) * config.batch_size
+            batched.setdefault(speed_key(config), []).append(steps * len(batch["members"]) / wall)
+    return {
+        key: (alone[key][0] / statistics.median(rates), len(rates))
+        for key, rates in sorted(batched.items())
+        if key in alone
+    }
 
 
 def batch_seconds(config: TeachingConfig, members: int) -> float:

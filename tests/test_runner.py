@@ -607,11 +607,19 @@ def test_measured_speeds_come_from_finished_runs_on_one_cpu(tmp_path: Path, caps
     assert runs == 1 and speed == pytest.approx(200 / manifest["wall_time_s"])
     assert measured_speeds(out, cpu="no such cpu") == {} == measured_speeds(tmp_path / "none")
     # A run trained in a batch: its wall time is the batch's, not a run alone's.
+    # It counts towards the batch share instead: its wall time over the batch's size.
+    from surprise_lib.costs import measured_batch_shares
+
     batched = spec(2, "cartpole", epochs=2, batch_size=100)
     assert execute(batched, out).status == "done"
     path = out / batched.path / "manifest.json"
-    path.write_text(json.dumps({**json.loads(path.read_text()), "batch": {"name": "b"}}))
+    made = json.loads(path.read_text())
+    members = {"name": "b", "members": ["a", "b", "c", "d"]}
+    path.write_text(json.dumps({**made, "batch": members}))
     assert measured_speeds(out)[speed_key(first.config)][1] == 1
+    share, runs = measured_batch_shares(out)[speed_key(first.config)]
+    alone = 200 / manifest["wall_time_s"]
+    assert runs == 1 and share == pytest.approx(alone / (4 * 200 / made["wall_time_s"]))
     sweep_file = tmp_path / "two.toml"
     sweep_file.write_text(
         'name = "two"\nexperiments = ["cartpole"]\nmethods = ["ours", "trpo"]\n'
