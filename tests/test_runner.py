@@ -630,6 +630,9 @@ def test_measured_speeds_come_from_finished_runs_on_one_cpu(tmp_path: Path, caps
     assert re.search(r"cartpole/ours/default/seed1 +[0-9.]+ min\*", listed)
     assert re.search(r"cartpole/trpo/default/seed1 +[0-9.]+ min\n", listed)
     assert "* 1 of 2 estimates from the speed of 1 finished runs" in listed
+    args = ["sweep", str(sweep_file), "--out", str(out), "--dry-run", "--members", "4"]
+    assert main(args) == 0
+    assert "(1 of 2 at shares measured on this CPU)" in capsys.readouterr().out
 
 
 def test_status_choices_are_the_shown_statuses() -> None:
