@@ -462,12 +462,17 @@ def test_citations_read_as_text_in_lab(open_notebook, lab: Lab) -> None:
     links = re.findall(r"\[([^\]\n]+)\]\(\.\./book/references\.md#cite-", markdown)
     assert links, f"{cited} cites nothing through the bibliography's links"
     page = open_notebook(cited)
-    page.wait_for_selector(".jp-MarkdownCell .myst")
     notebook = page.locator(".jp-NotebookPanel .jp-Notebook")
+    # The Markdown cells render one by one after the notebook opens: wait for
+    # each citation (up to the page timeout) before reading the whole text.
+    for name in sorted(set(links)):
+        link = notebook.locator(".jp-MarkdownCell a", has_text=name).first
+        try:
+            link.wait_for(state="attached")
+        except PlaywrightTimeout:
+            fail_with_screenshot(page, lab, f"citation {name!r} not shown")
     text = notebook.inner_text()
     assert "Citation Not Found" not in text and "{cite" not in text
-    for name in set(links):
-        assert notebook.locator("a", has_text=name).count() >= 1, f"citation {name!r} not shown"
 
 
 def test_widgets_display_in_lab(open_notebook, lab: Lab) -> None:
