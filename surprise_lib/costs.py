@@ -9,6 +9,7 @@ which prefers the speeds of finished runs on the machine at hand
 from __future__ import annotations
 
 import statistics
+from collections.abc import Iterator
 from pathlib import Path
 
 from surprise_lib.config import TeachingConfig
@@ -67,6 +68,31 @@ def speed_key(config: TeachingConfig) -> SpeedKey:
     return config.env_id, config.method, uses_fast_loops(config)
 
 
+def _finished_rates(root: str | Path, cpu: str | None) -> Iterator[tuple[SpeedKey, float, int]]:
+    """(kind, Teacher env steps per wall-clock second, members) of each
+    finished run under ``root`` (on ``cpu`` only, when given). A batched run's
+    manifest holds the whole batch's wall time, so its rate is one member's
+    steps over it, and ``members`` is the batch's size; a run alone has 0.
+    Folders that cannot be read as a finished run are skipped."""
+    from surprise_lib import results
+
+    root = Path(root)
+    for run_dir in results.run_dirs(root) if root.is_dir() else []:
+        try:
+            manifest = results.read_manifest(run_dir)
+            if manifest["status"] != "done" or (cpu is not None and manifest.get("cpu") != cpu):
+                continue
+            config = results.read_config(run_dir, manifest)
+        except results.ResultsError:
+            continue
+        wall = manifest.get("wall_time_s")
+        if isinstance(wall, int | float) and wall > 0:
+            steps = (manifest.get("epochs_done") or config.epochs) * config.batch_size
+            batch = manifest.get("batch")
+            size = len(batch.get("members", ())) if isinstance(batch, dict) else 0
+            yield speed_key(config), steps / wall, size
+
+
 def measured_speeds(
     root: str | Path, *, cpu: str | None = None
 ) -> dict[SpeedKey, tuple[float, int]]:
@@ -79,24 +105,10 @@ def measured_speeds(
     batch's, not a run alone's. So are folders that cannot be read as a
     finished run.
     """
-    from surprise_lib import results
-
     speeds: dict[SpeedKey, list[float]] = {}
-    root = Path(root)
-    for run_dir in results.run_dirs(root) if root.is_dir() else []:
-        try:
-            manifest = results.read_manifest(run_dir)
-            if manifest["status"] != "done" or (cpu is not None and manifest.get("cpu") != cpu):
-                continue
-            if manifest.get("batch"):
-                continue
-            config = results.read_config(run_dir, manifest)
-        except results.ResultsError:
-            continue
-        wall = manifest.get("wall_time_s")
-        if isinstance(wall, int | float) and wall > 0:
-            steps = (manifest.get("epochs_done") or config.epochs) * config.batch_size
-            speeds.setdefault(speed_key(config), []).append(steps / wall)
+    for key, rate, size in _finished_rates(root, cpu):
+        if size == 0:
+            speeds.setdefault(key, []).append(rate)
     return {k: (statistics.median(v), len(v)) for k, v in sorted(speeds.items())}
 
 
@@ -137,26 +149,11 @@ def measured_batch_shares(
     share of it is that over the batch's size. Kinds without finished runs of
     both sorts are left out.
     """
-    from surprise_lib import results
-
     alone = measured_speeds(root, cpu=cpu)
     batched: dict[SpeedKey, list[float]] = {}
-    root = Path(root)
-    for run_dir in results.run_dirs(root) if root.is_dir() else []:
-        try:
-            manifest = results.read_manifest(run_dir)
-            batch = manifest.get("batch") or {}
-            if manifest["status"] != "done" or len(batch.get("members", ())) < 2:
-                continue
-            if cpu is not None and manifest.get("cpu") != cpu:
-                continue
-            config = results.read_config(run_dir, manifest)
-        except results.ResultsError:
-            continue
-        wall = manifest.get("wall_time_s")
-        if isinstance(wall, int | float) and wall > 0:
-            steps = (manifest.get("epochs_done") or config.epochs) * config.batch_size
-            batched.setdefault(speed_key(config), []).append(steps * len(batch["members"]) / wall)
+    for key, rate, size in _finished_rates(root, cpu):
+        if size >= 2:
+            batched.setdefault(key, []).append(rate * size)
     return {
         key: (alone[key][0] / statistics.median(rates), len(rates))
         for key, rates in sorted(batched.items())
