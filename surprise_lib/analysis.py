@@ -108,16 +108,30 @@ def _seeds_for(
     return float(max(2, high))
 
 
+#: The numbers :func:`_judge` computes (NaN while an arm has fewer than 2 seeds).
+_JUDGED = (
+    "mean_a", "sd_a", "mean_b", "sd_b", "difference", "ci_low", "ci_high", "tost_low",
+    "tost_high", "p_value", "p_welch", "p_tost", "power", "seeds_for_80",
+)  # fmt: skip
+
+#: The columns of :func:`claims`, in order.
+_ORDER = (
+    "claim", "task", "who", "arm_a", "arm_b", "n_a", "n_b", "mean_a", "sd_a", "mean_b",
+    "sd_b", "difference", "ci_low", "ci_high", "p_value", "test", "verdict", "expected",
+    "margin", "p_welch", "p_tost", "tost_low", "tost_high", "power", "seeds_for_80",
+    "chapter", "section", "figure", "statistic", "paper", "stage", "level", "registered",
+)  # fmt: skip
+
+
 def _judge(claim: Claim, x: np.ndarray, y: np.ndarray, alpha: float, target: float) -> dict:
     n_a, n_b = len(x), len(y)
     row = {"n_a": n_a, "n_b": n_b}
     nan = math.nan
     if n_a < 2 or n_b < 2:  # not testable yet
-        row.update({k: nan for k in ("mean_a", "sd_a", "mean_b", "sd_b", "difference", "ci_low",
-                                     "ci_high", "p_value", "p_welch", "p_tost", "power",
-                                     "seeds_for_80")})  # fmt: skip
+        row.update(dict.fromkeys(_JUDGED, nan))
         return {**row, "verdict": "inconclusive"}
     p_welch, low, high = welch(x, y, alpha)
+    _, tost_low, tost_high = welch(x, y, 2 * alpha)  # inside ±margin iff TOST decides
     if claim.statistic == FOUND_REWARD:  # 0/1 per seed: Fisher's exact test of the shares
         from scipy.stats import fisher_exact
 
@@ -132,6 +146,7 @@ def _judge(claim: Claim, x: np.ndarray, y: np.ndarray, alpha: float, target: flo
         "mean_a": float(x.mean()), "sd_a": float(x.std(ddof=1)),
         "mean_b": float(y.mean()), "sd_b": float(y.std(ddof=1)),
         "difference": difference, "ci_low": low, "ci_high": high,
+        "tost_low": tost_low, "tost_high": tost_high,
         "p_value": p_tost if claim.direction == 0 else p_welch,
         "p_welch": p_welch, "p_tost": p_tost,
         "power": _power(difference, spread, m, n_a, n_b, alpha, claim.direction),
@@ -169,7 +184,9 @@ def claims(
     ``ci_high`` at level 1 - ``alpha``, ``p_value`` of the row's ``test``
     (Welch's t for a claimed difference, TOST at ``margin`` for a claimed
     sameness), ``verdict`` (one of :data:`VERDICTS`), then ``expected``,
-    ``margin``, ``p_welch``, ``p_tost``, ``power`` (reached at the observed
+    ``margin``, ``p_welch``, ``p_tost``, ``tost_low`` and ``tost_high`` (the
+    1 - 2 ``alpha`` Welch interval, which lies within ±``margin`` exactly when
+    TOST at ``alpha`` shows the arms alike), ``power`` (reached at the observed
     difference and spread: TTestIndPower for the two-sided test, a lower
     bound for TOST), ``seeds_for_80`` (seeds per arm for ``power`` at the
     observed difference and spread; inf when no number of seeds can show
@@ -192,12 +209,7 @@ def claims(
     plans = tuple(plans or ())
     followed = {_plan_key(p.experiment, t): p for p in plans for t in p.tests}
     rows = [_claim_row(c, table, last, alpha, power, followed, plans) for c in chosen]
-    order = ["claim", "task", "who", "arm_a", "arm_b", "n_a", "n_b", "mean_a", "sd_a",
-             "mean_b", "sd_b", "difference", "ci_low", "ci_high", "p_value", "test", "verdict",
-             "expected", "margin", "p_welch", "p_tost", "power", "seeds_for_80", "chapter",
-             "section", "figure", "statistic", "paper", "stage", "level",
-             "registered"]  # fmt: skip
-    return pd.DataFrame(rows)[order]
+    return pd.DataFrame(rows)[list(_ORDER)]
 
 
 def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: float,

@@ -35,6 +35,18 @@ def _stage(stage: str, level: float, registered: bool = True) -> str:
     return f"{stage} ({_p(level)})"
 
 
+def interval(row: pd.Series) -> str:
+    """A row of :func:`surprise_lib.analysis.claims`: its difference with the
+    interval of the test that decides it. That is the (1 - level) Welch
+    interval, except for an *equivalent* verdict, whose TOST at the level goes
+    with the (1 - 2 level) interval, inside ±margin by construction."""
+    if row.verdict == "equivalent":
+        low, high, tag = row.tost_low, row.tost_high, " (TOST)"
+    else:
+        low, high, tag = row.ci_low, row.ci_high, ""
+    return f"{_num(row.difference)} [{_num(low)}, {_num(high)}]{tag}"
+
+
 def verdict_table(rows: pd.DataFrame) -> pd.DataFrame:
     """The rows of :func:`claims` as a chapter shows them: one line per
     comparison, means ± standard deviations, the difference with its
@@ -50,8 +62,7 @@ def verdict_table(rows: pd.DataFrame) -> pd.DataFrame:
         "a vs b": rows.arm_a + " vs " + rows.arm_b,
         "seeds": rows.n_a.astype(str) + " / " + rows.n_b.astype(str),
         "a": spread(rows.mean_a, rows.sd_a), "b": spread(rows.mean_b, rows.sd_b),
-        "difference [CI at the level]": [f"{_num(d)} [{_num(lo)}, {_num(hi)}]" for d, lo, hi
-                                 in zip(rows.difference, rows.ci_low, rows.ci_high, strict=True)],
+        "difference [CI at the level]": [interval(r) for r in rows.itertuples()],
         "p (Welch)": rows.p_welch.map(_p), "p (TOST)": rows.p_tost.map(_p),
         "test": rows.test,
         "plan stage (level)": [_stage(st, lv, reg) for st, lv, reg
@@ -99,7 +110,7 @@ def describe(rows: pd.DataFrame) -> str:
 
     return "\n".join(
         f"{r.claim}, {r.task}, {r.who} ({r.arm_a} vs {r.arm_b}, {r.n_a} and {r.n_b} seeds): "
-        f"{r.verdict}; difference {_num(r.difference)} [{_num(r.ci_low)}, {_num(r.ci_high)}], "
+        f"{r.verdict}; difference {interval(r)}, "
         f"Welch p {p_is(r.p_welch)}, TOST p {p_is(r.p_tost)} at ±{r.margin:g}"
         for r in rows.itertuples()
     )

@@ -185,6 +185,20 @@ def test_claims_judges_synthetic_arms():
     assert (row.n_a, row.n_b, row.test) == (12, 12, "TOST ±10")
     assert row.difference == pytest.approx(-1.0)
     assert row.p_value == row.p_tost
+    # An equivalent row shows the interval that goes with TOST: the 1 - 2 alpha
+    # Welch interval, inside the margin, and narrower than the 1 - alpha one.
+    assert -10 < row.tost_low < row.difference < row.tost_high < 10
+    assert row.ci_low < row.tost_low and row.tost_high < row.ci_high
+    from surprise_lib import report
+
+    shown = report.interval(row)
+    assert shown.endswith("(TOST)") and f"{row.tost_low:+.1f}" in shown
+    assert (
+        "TOST"
+        not in report.verdict_table(
+            analysis.claims("unused", claim="C2 Student gains", table=table)
+        ).loc[("C2 Student gains", "cartpole-polemass", "student"), "difference [CI at the level]"]
+    )
 
 
 def test_claims_names_a_bad_folder_or_claim(tmp_path):
