@@ -27,9 +27,10 @@ book: $(STAMP) assets
 
 test: $(STAMP) assets
 	rm -rf $(TEST_SRC) && mkdir -p $(TEST_SRC)
-	cp -r _config.yml book notebooks results plans $(TEST_SRC)/
+	cp -r _config.yml book notebooks results plans sweeps studies $(TEST_SRC)/
 	rm -rf $(TEST_SRC)/book/_build
-	MUJOCO_GL=egl BOOK_SRC=$(TEST_SRC) $(PY) -m pytest $(TEST_SRC)/notebooks tests \
+	MUJOCO_GL=egl BOOK_SRC=$(TEST_SRC) $(PY) -m pytest $(TEST_SRC)/notebooks \
+		$(TEST_SRC)/book/fidelity.ipynb tests \
 		--nbmake --overwrite $(PYTEST_ARGS)
 
 # JupyterLab on the chapters (LAB_DIR), with .venv's kernel, its widget

@@ -26,7 +26,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent  # the virtual environment running the tests
 # The committed results travel with the chapters that plot them.
-BOOK_SOURCES = ("_config.yml", "book", "notebooks", "results")
+BOOK_SOURCES = ("_config.yml", "book", "notebooks", "results", "plans", "sweeps", "studies")
 TOC = Path("book") / "_toc.yml"
 
 
@@ -76,7 +76,7 @@ def _copy_sources(dest: Path) -> None:
 
 def _execute_notebooks(src: Path) -> None:
     """Run every copied notebook once with nbmake, writing the outputs back."""
-    notebooks = sorted((src / "notebooks").glob("*.ipynb"))
+    notebooks = sorted((src / "notebooks").glob("*.ipynb")) + sorted((src / "book").glob("*.ipynb"))
     if not notebooks:
         return
     result = subprocess.run(

@@ -12,17 +12,20 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def committed_notebooks() -> list[Path]:
-    """The notebooks git tracks under notebooks/ (all on disk outside a git checkout)."""
+    """The notebooks git tracks under notebooks/ and book/ (the chapters and the
+    Fidelity notes; all on disk outside a git checkout)."""
     try:
         listed = subprocess.run(
-            ["git", "ls-files", "--", "notebooks/*.ipynb"],
+            ["git", "ls-files", "--", "notebooks/*.ipynb", "book/*.ipynb"],
             cwd=REPO,
             capture_output=True,
             text=True,
             check=True,
         ).stdout.split()
     except (OSError, subprocess.CalledProcessError):
-        return sorted((REPO / "notebooks").glob("*.ipynb"))
+        return sorted((REPO / "notebooks").glob("*.ipynb")) + sorted(
+            (REPO / "book").glob("*.ipynb")
+        )
     return sorted(REPO / name for name in listed if (REPO / name).exists())
 
 

@@ -21,7 +21,9 @@ def _key(script: Any) -> tuple:
     return (str(filename), tuple(sorted((k, str(v)) for k, v in attributes.items())))
 
 
-def dedupe_scripts(app: Sphinx, pagename: str, templatename: str, context: dict, doctree) -> None:
+def dedupe_scripts(
+    app: Sphinx, pagename: str, templatename: str, context: dict, doctree
+) -> None:
     scripts = context.get("script_files")
     if not scripts:
         return

@@ -21,7 +21,10 @@ from sphinx.application import Sphinx
 def _in_cell_output(node: nodes.Node) -> bool:
     parent = node.parent
     while parent is not None:
-        if isinstance(parent, nodes.Element) and parent.get("nb_element") == "mime_bundle":
+        if (
+            isinstance(parent, nodes.Element)
+            and parent.get("nb_element") == "mime_bundle"
+        ):
             return True
         parent = parent.parent
     return False
@@ -53,8 +56,8 @@ def caption_figures(app: Sphinx, doctree: nodes.document) -> None:
     for image in list(doctree.findall(nodes.image)):
         if not _in_cell_output(image):
             continue
-        # Before Sphinx collects the image its uri is "/<path from the source root>"; after,
-        # it is that path without the slash and the original is kept.
+        # Before Sphinx collects the image its uri is "/<path from the source
+        # root>"; after, it is that path without the slash and the original is kept.
         uri = image.get("original_uri", image["uri"])
         words = _words(Path(app.env.relfn2path(uri, docname)[1]))
         if words is None:

@@ -89,7 +89,14 @@ def draw() -> plt.Figure:
     # Student-surprise line in the Student's.
     wr, hr = 3.0, 1.35
     box(ax, (xc, y_mod), "", NEUTRAL, wr, hr, fill_alpha=0.06)
-    ax.text(xc, y_mod + 0.38, "Teacher's shaped reward", ha="center", va="center", fontsize=10.5)
+    ax.text(
+        xc,
+        y_mod + 0.38,
+        "Teacher's shaped reward",
+        ha="center",
+        va="center",
+        fontsize=10.5,
+    )
     ax.text(
         xc,
         y_mod + 0.0,
@@ -118,17 +125,37 @@ def draw() -> plt.Figure:
     # Each agent fits its dynamics model to its own transitions.
     x_left, x_right = xt - w / 2 - 0.2, xs + w / 2 + 0.2
     arrow(ax, (x_left, y_env), (x_left, y_mod), TEACHER)
-    label(ax, x_left - 0.17, y_pol, "fit on its transitions (Gaussian NLL)", TEACHER, rotation=90)
+    label(
+        ax,
+        x_left - 0.17,
+        y_pol,
+        "fit on its transitions (Gaussian NLL)",
+        TEACHER,
+        rotation=90,
+    )
     arrow(ax, (x_right, y_env), (x_right, y_mod), STUDENT)
-    label(ax, x_right + 0.17, y_pol, "fit on its transitions (Gaussian NLL)", STUDENT, rotation=270)
+    label(
+        ax,
+        x_right + 0.17,
+        y_pol,
+        "fit on its transitions (Gaussian NLL)",
+        STUDENT,
+        rotation=270,
+    )
 
     # Both models feed the Teacher's intrinsic reward ...
     arrow(ax, (xt + w / 2 + gap, y_mod), (xc - wr / 2 - gap, y_mod), TEACHER)
-    label(ax, (xt + w / 2 + xc - wr / 2) / 2, y_mod + 0.42, "Teacher\nsurprise", TEACHER)
+    label(
+        ax, (xt + w / 2 + xc - wr / 2) / 2, y_mod + 0.42, "Teacher\nsurprise", TEACHER
+    )
     arrow(ax, (xs - w / 2 - gap, y_mod), (xc + wr / 2 + gap, y_mod), STUDENT)
-    label(ax, (xs - w / 2 + xc + wr / 2) / 2, y_mod + 0.42, "Student\nsurprise", STUDENT)
+    label(
+        ax, (xs - w / 2 + xc + wr / 2) / 2, y_mod + 0.42, "Student\nsurprise", STUDENT
+    )
     # ... which the Teacher maximises with TRPO ...
-    arrow(ax, (xc - 0.9, y_mod + hr / 2 + gap), (xt + 0.7, y_pol - h / 2 - gap), rad=-0.2)
+    arrow(
+        ax, (xc - 0.9, y_mod + hr / 2 + gap), (xt + 0.7, y_pol - h / 2 - gap), rad=-0.2
+    )
     label(ax, 3.75, 2.1, "TRPO step")
     # ... and the Student copies the Teacher's demonstrations.
     arrow(ax, (xt + w / 2 + gap, y_pol), (xs - w / 2 - gap, y_pol))
@@ -139,7 +166,8 @@ def draw() -> plt.Figure:
         ax,
         xc,
         -0.25,
-        r"$\eta = \eta_0\,/\max(1, \mathrm{mean}\ r_e)$, each from its own agent's batch",
+        r"$\eta = \eta_0\,/\max(1, \mathrm{mean}\ r_e)$, "
+        "each from its own agent's batch",
     )
     fig.tight_layout(pad=0.2)
     return fig
