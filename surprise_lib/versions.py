@@ -11,6 +11,8 @@ Kolmogorov-Smirnov test on the distributions, and the mean curves.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
@@ -57,6 +59,30 @@ def version_check(
                     "p_welch": p_welch, "p_ks": p_ks, "same": min(p_welch, p_ks) >= alpha,
                 })  # fmt: skip
     return pd.DataFrame(rows)
+
+
+def batching_check(
+    table: pd.DataFrame,
+    root: str | Path,
+    experiments: tuple[str, ...],
+    variant: str = "default",
+    *,
+    last: int = 20,
+    alpha: float = 0.05,
+) -> pd.DataFrame:
+    """The runs of ``experiments`` and ``variant`` in ``table`` (loaded from the
+    results folder ``root``) split by how they trained, as their manifests
+    say: alone (a) or as members of a batch (b); then :func:`version_check`
+    of the two sorts. A pre-registered plan whose later stages ran batched
+    mixes the two in one comparison; if the mix is harmless, both sorts are
+    draws from one distribution, though their seeds differ. An experiment
+    whose runs are all of one sort gives no rows."""
+    from surprise_lib import results
+
+    runs = table[table.experiment.isin(experiments) & (table.variant == variant)]
+    batched = {r for r in runs.run.unique() if results.read_manifest(Path(root) / r).get("batch")}
+    split = runs.assign(variant=np.where(runs.run.isin(batched), "batched", "alone"))
+    return version_check(split, experiments, ("alone", "batched"), last=last, alpha=alpha)
 
 
 def version_figure(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from surprise_lib.versions import version_check, version_figure
+from surprise_lib.versions import batching_check, version_check, version_figure
 
 
 def fake_runs(shift: float) -> pd.DataFrame:
@@ -36,3 +36,22 @@ def test_same_distributions_are_indistinguishable_and_shifted_ones_are_not():
 def test_the_figure_has_a_panel_per_agent():
     fig = version_figure(fake_runs(0.0), ("cartpole-xlimit",))
     assert len(fig.axes) == 2 and len(fig.axes[0].lines) == 2
+
+
+def test_batching_check_splits_one_variant_by_the_manifests(tmp_path, monkeypatch):
+    from surprise_lib import results
+
+    runs = fake_runs(30.0).assign(variant="default")  # one variant: the manifests split it
+    manifests = {
+        run: {"status": "done", **({"batch": {"members": ["a", "b"]}} if b else {})}
+        for run in runs.run.unique()
+        for b in [run.startswith("batched")]
+    }
+    monkeypatch.setattr(
+        results, "read_manifest", lambda d: manifests[d.relative_to(tmp_path).as_posix()]
+    )
+    check = batching_check(runs, tmp_path, ("cartpole-xlimit",))
+    assert list(check.who) == ["Teacher", "Student"] and (check.n_a == 10).all()
+    assert not check.same.any() and check.difference.iloc[0] < -20
+    alone = runs[runs.run.str.startswith("default")]
+    assert batching_check(alone, tmp_path, ("cartpole-xlimit",)).empty
