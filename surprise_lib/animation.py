@@ -153,13 +153,22 @@ def _panel(frame: np.ndarray, title: str, status: str, ended: bool) -> np.ndarra
     canvas = Image.new("RGB", (image.width, image.height + strip), (255, 255, 255))
     canvas.paste(image, (0, strip))
     draw = ImageDraw.Draw(canvas)
-    draw.text((4, 2), title, fill=(0, 0, 0), font=_font(size))
+    fits = size  # a long title is set smaller rather than cut at the panel's edge
+    while fits > 8 and draw.textlength(title, font=_font(fits)) > image.width - 8:
+        fits -= 1
+    draw.text((4, 2 + size - fits), title, fill=(0, 0, 0), font=_font(fits))
     draw.text((4, size + 6), status, fill=(70, 70, 70), font=_font(size - 1))
     return np.asarray(canvas)
 
 
 def _knobs(kwargs: dict[str, Any]) -> str:
-    return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in sorted(kwargs.items())) or "default"
+    """The knobs in words: "x limit 2.4", and "no head angle limit" for a knob
+    switched off (None); "default" when there are none."""
+    words = [
+        f"no {k.replace('_', ' ')}" if v is None else f"{k.replace('_', ' ')} {v}"
+        for k, v in sorted(kwargs.items())
+    ]
+    return ", ".join(words) or "default"
 
 
 def panels(

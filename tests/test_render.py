@@ -245,3 +245,38 @@ def test_an_animation_is_stored_once_in_a_notebook():
     """The text a notebook keeps beside the HTML is one short line, not the bytes."""
     anim = animation.animate([np.zeros((8, 8, 3), np.uint8)] * 2)
     assert repr(anim) == f"<webp animation, 8 x 8 px, 2 frames, {len(anim.data) / 1000:.0f} kB>"
+
+
+def test_a_running_cheetah_stays_in_the_picture():
+    """The tracking camera follows the torso: moved 10 and 50 m along the
+    track, the cheetah's tan body is still drawn, as at the start."""
+    import gymnasium as gym
+    import mujoco
+
+    env = gym.make(
+        "surprise_lib/SparseHalfCheetah-v0", render_mode="rgb_array", width=160, height=120
+    )
+    env.reset(seed=0)
+    drawn = []
+    for x in (0.0, 10.0, 50.0):
+        data = env.unwrapped.data
+        data.qpos[0] = x
+        mujoco.mj_forward(env.unwrapped.model, data)
+        f = env.render().astype(int)
+        tan = (f[..., 0] > 150) & (f[..., 1] > 90) & (f[..., 1] < 200) & (f[..., 2] < 130)
+        drawn.append(int(tan.sum()))
+    env.close()
+    assert min(drawn) > 100, drawn
+
+
+def test_panel_titles_fit_and_say_what_a_switched_off_knob_means():
+    assert animation._knobs({"head_angle_limit": None}) == "no head angle limit"
+    assert animation._knobs({"x_limit": 2.4, "head_angle_limit": 1.0}) == (
+        "head angle limit 1.0, x limit 2.4"
+    )
+    frame = np.zeros((40, 300, 3), np.uint8)  # a HalfCheetah panel is 300 px wide
+    long = "surprise-maximising Teacher (no head angle limit)"
+    panel = animation._panel(frame, long, "step 0", ended=False)
+    strip = panel[: panel.shape[0] - 40]
+    ink = np.where((strip < 128).any(axis=(0, 2)))[0]
+    assert ink.max() < 300 - 2, "the title runs off the panel"

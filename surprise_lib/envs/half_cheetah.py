@@ -89,7 +89,8 @@ class SparseHalfCheetahEnv(gym.Wrapper):
             number >= 1 (HalfCheetah-v5's and the authors' code's 5; VIME's 1;
             1.0 is taken as 1, so the command line's numbers work).
         reset_noise_scale: HalfCheetah-v5's start-state noise (default 0.1).
-        render_mode: ``None`` or ``"rgb_array"`` (headless with ``MUJOCO_GL=egl``).
+        render_mode: ``None`` or ``"rgb_array"`` (headless with ``MUJOCO_GL=egl``),
+            seen by the model's ``track`` camera, which follows the torso.
         width, height: size of rendered frames in pixels.
     """
 
@@ -117,6 +118,9 @@ class SparseHalfCheetahEnv(gym.Wrapper):
                 render_mode=render_mode,
                 width=width,
                 height=height,
+                # The model's camera that follows the torso: a free camera would
+                # watch a running cheetah leave the picture within seconds.
+                camera_name="track" if render_mode == "rgb_array" else None,
             )
         )
 
