@@ -17,11 +17,19 @@ from pandas.io.formats.style import Styler
 __all__ = ["FIGURES", "code_versions", "describe", "titled", "verdict_table"]
 
 
+#: What a table shows where an arm has too few seeds for a number.
+MISSING = "–"
+
+
 def _p(p: float) -> str:
+    if not np.isfinite(p):
+        return MISSING
     return "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
 def _num(x: float) -> str:
+    if not np.isfinite(x):
+        return MISSING
     return f"{x:+.3g}" if abs(x) < 1 else f"{x:+.1f}"
 
 
@@ -40,6 +48,8 @@ def interval(row: pd.Series) -> str:
     interval of the test that decides it. That is the (1 - level) Welch
     interval, except for an *equivalent* verdict, whose TOST at the level goes
     with the (1 - 2 level) interval, inside ±margin by construction."""
+    if not np.isfinite(row.difference):
+        return MISSING
     if row.verdict == "equivalent":
         low, high, tag = row.tost_low, row.tost_high, " (TOST)"
     else:
@@ -54,7 +64,8 @@ def verdict_table(rows: pd.DataFrame) -> pd.DataFrame:
     plan with the level of its look, and the verdict."""
 
     def spread(mean: pd.Series, sd: pd.Series) -> list[str]:
-        return [f"{m:.3g} ± {s:.2g}" if abs(m) < 1 else f"{m:.1f} ± {s:.1f}"
+        return [MISSING if not np.isfinite(m) else
+                f"{m:.3g} ± {s:.2g}" if abs(m) < 1 else f"{m:.1f} ± {s:.1f}"
                 for m, s in zip(mean, sd, strict=True)]  # fmt: skip
 
     return pd.DataFrame({

@@ -180,6 +180,10 @@ def test_claims_judges_synthetic_arms():
     assert verdicts[("C2 Student gains", "cartpole-polemass")] == "contradicted"
     # An arm without runs is reported, with its count, and judged inconclusive.
     assert verdicts[("C4 heavier weight", "halfcheetah-headangle")] == "inconclusive"
+    from surprise_lib import report
+
+    empty = report.verdict_table(analysis.claims("unused", claim="C4", table=table))
+    assert empty.iloc[0]["a"] == report.MISSING and "nan" not in empty.to_string()
     mountaincar = analysis.claims("unused", claim="C2 Teachers alike", table=table)
     row = mountaincar.set_index("task").loc["mountaincar-power"]
     assert (row.n_a, row.n_b, row.test) == (12, 12, "TOST ±10")
