@@ -16,17 +16,21 @@ is above zero.
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from surprise_lib.stats import compare, per_seed, success_rate
+from surprise_lib.stats import Comparison, compare, per_seed, success_rate
 
 __all__ = [
+    "ModelStudy",
     "first_rewarded_epoch",
     "learner_rows",
     "model_table",
+    "power_of_ten",
     "read_sb3",
     "variant_table",
 ]
@@ -118,6 +122,75 @@ def model_table(runs: pd.DataFrame, models: dict[str, str], *, last: int = LAST)
                 "median penalty η_S·KL": float((arm.eta_student * kl).median()),
             })  # fmt: skip
     return pd.DataFrame(rows).set_index(["dynamics model", "method"])
+
+
+@dataclass(frozen=True)
+class ModelStudy:
+    """The dynamics-model study's numbers, read once for every page that
+    quotes them (the Fidelity notes and chapter 9): the runs of
+    ``model-fidelity``, a balancing (``ours``) and a surprise-maximising arm
+    per model variant. Build it with :meth:`of`."""
+
+    runs: pd.DataFrame
+    late: pd.Series  # per seed: the mean Teacher return over the last epochs
+    first: pd.Series  # per seed: the first rewarded epoch (NaN: never)
+
+    @classmethod
+    def of(cls, runs: pd.DataFrame, *, last: int = LAST) -> ModelStudy:
+        late = per_seed(runs, "teacher_return", last).droplevel("experiment")
+        return cls(runs, late, first_rewarded_epoch(runs).droplevel("experiment"))
+
+    def arm(self, method: str, variant: str) -> pd.Series:
+        """One arm's per-seed statistic, indexed by seed."""
+        return self.late.xs((method, variant), level=("method", "variant"))
+
+    def held(self, method: str, variant: str) -> tuple[int, int]:
+        """(Teachers at the goal late on, seeds) of one arm."""
+        values = self.arm(method, variant)
+        return int((values > 0).sum()), len(values)
+
+    def failed(self, method: str, variant: str) -> pd.Series:
+        """The first rewarded epoch of each seed of one arm that was not at
+        the goal late on, indexed by seed (NaN: it never found the goal)."""
+        late = self.arm(method, variant)
+        first = self.first.xs((method, variant), level=("method", "variant"))
+        return first.loc[late[late <= 0].index]
+
+    def held_over(self, method: str, variants: list[str]) -> tuple[int, int]:
+        """:meth:`held` summed over ``variants``."""
+        counts = [self.held(method, v) for v in variants]
+        return sum(k for k, _ in counts), sum(n for _, n in counts)
+
+    def median_kl(self, variant: str) -> float:
+        """The balancing arm's median Student surprise over every epoch and seed."""
+        arm = self.runs[(self.runs.method == "ours") & (self.runs.variant == variant)]
+        return float(arm.student_surprise.median())
+
+    def median_penalty(self, variant: str) -> float:
+        """The balancing arm's median Student-surprise penalty per step,
+        η_S · KL, over every epoch and seed."""
+        arm = self.runs[(self.runs.method == "ours") & (self.runs.variant == variant)]
+        return float((arm.eta_student * arm.student_surprise).median())
+
+    def gap(self, variant: str) -> Comparison:
+        """Balancing against surprise-maximising Teachers under one model."""
+        return compare(self.arm("ours", variant), self.arm("surprise", variant))
+
+    def fisher(self, variant: str, other: str) -> float:
+        """Fisher's exact p of the balancing Teachers' goal shares under two models."""
+        from scipy.stats import fisher_exact
+
+        (k_a, n_a), (k_b, n_b) = self.held("ours", variant), self.held("ours", other)
+        return float(fisher_exact([[k_a, n_a - k_a], [k_b, n_b - k_b]]).pvalue)
+
+
+def power_of_ten(x: float) -> str:
+    """``x`` > 0 as LaTeX ``$m \\times 10^{e}$`` with a whole mantissa, for prose."""
+    e = math.floor(math.log10(x))
+    m = round(x / 10**e)
+    if m == 10:
+        m, e = 1, e + 1
+    return f"${m} \\times 10^{{{e}}}$"
 
 
 def read_sb3(folder: str | Path) -> pd.DataFrame:

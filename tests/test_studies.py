@@ -70,3 +70,45 @@ def test_read_sb3_reads_the_study_and_names_a_bad_folder(tmp_path) -> None:
     pd.DataFrame({"epoch": [0]}).to_csv(tmp_path / "seed2.csv", index=False)
     with pytest.raises(ValueError, match="seed2.csv: no column teacher_return"):
         studies.read_sb3(tmp_path)
+
+
+def test_model_study_reads_goals_gaps_and_the_fisher_test() -> None:
+    runs = pd.concat([
+        _run(m, v, s, [float(goal)] * 30, student_surprise=[kl] * 30, eta_student=[0.5] * 30)
+        for m, v, kl, goals in [
+            ("ours", "default", 0.1, [0, 0, 0, 1]), ("surprise", "default", 0.2, [1, 1, 1, 1]),
+            ("ours", "fit", 0.4, [1, 1, 1, 1]), ("surprise", "fit", 0.2, [1, 1, 0, 1]),
+        ]
+        for s, goal in enumerate(goals)
+    ])  # fmt: skip
+    study = studies.ModelStudy.of(runs)
+    assert study.held("ours", "default") == (1, 4)
+    assert study.held_over("surprise", ["default", "fit"]) == (7, 8)
+    assert study.median_kl("fit") == pytest.approx(0.4)
+    assert study.median_penalty("fit") == pytest.approx(0.4 * 0.5)
+    assert study.gap("default").difference == pytest.approx(-0.75)
+    assert study.fisher("fit", "default") == pytest.approx(1 / 7)  # 4/4 against 1/4
+    assert study.failed("ours", "default").isna().all()  # three seeds, never rewarded
+    assert list(study.failed("surprise", "fit").index) == [2]
+
+
+def test_model_study_names_when_a_lost_goal_was_found() -> None:
+    found_then_lost = [0.0] * 5 + [1.0] * 5 + [0.0] * 20
+    runs = pd.concat([
+        _run("ours", "default", 0, found_then_lost, student_surprise=[0.1] * 30),
+        _run("ours", "default", 1, [1.0] * 30, student_surprise=[0.1] * 30),
+    ])  # fmt: skip
+    failed = studies.ModelStudy.of(runs).failed("ours", "default")
+    assert failed.to_dict() == {0: 5.0}
+
+
+@pytest.mark.parametrize(
+    ("x", "shown"),
+    [
+        (5.057e-5, r"$5 \times 10^{-5}$"),
+        (9.7e-4, r"$1 \times 10^{-3}$"),
+        (2.0, r"$2 \times 10^{0}$"),
+    ],
+)
+def test_power_of_ten_rounds_the_mantissa(x: float, shown: str) -> None:
+    assert studies.power_of_ten(x) == shown
