@@ -162,13 +162,17 @@ def _panel(frame: np.ndarray, title: str, status: str, ended: bool) -> np.ndarra
 
 
 def _knobs(kwargs: dict[str, Any]) -> str:
-    """The knobs in words: "x limit 2.4", and "no head angle limit" for a knob
-    switched off (None); "default" when there are none."""
-    words = [
-        f"no {k.replace('_', ' ')}" if v is None else f"{k.replace('_', ' ')} {v}"
-        for k, v in sorted(kwargs.items())
-    ]
-    return ", ".join(words) or "default"
+    """The knobs in words: "x limit 2.4", "forward only" for a switch that is
+    on (True), and "no head angle limit" for a knob switched off (None or
+    False); "default" when there are none."""
+
+    def word(name: str, value: Any) -> str:
+        name = name.replace("_", " ")
+        if value is None or value is False:
+            return f"no {name}"
+        return name if value is True else f"{name} {value}"
+
+    return ", ".join(word(k, v) for k, v in sorted(kwargs.items())) or "default"
 
 
 def panels(

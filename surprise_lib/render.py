@@ -204,9 +204,11 @@ def rollout(
     act = _actor(policy, deterministic, seed)
     try:
         episode = _play(env, act, seed, max_steps, frame_every, width)
+        # the knobs it ran with, as the environment holds them (a whole frame
+        # skip of 1.0 read from a config is the integer 1), for the panel's title
+        episode.env_kwargs = {k: getattr(env.unwrapped, k, v) for k, v in kwargs.items()}
     finally:
         env.close()
-    episode.env_kwargs = kwargs  # the knobs it ran with, for the panel's title
     return episode
 
 

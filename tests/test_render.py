@@ -274,9 +274,26 @@ def test_panel_titles_fit_and_say_what_a_switched_off_knob_means():
     assert animation._knobs({"x_limit": 2.4, "head_angle_limit": 1.0}) == (
         "head angle limit 1.0, x limit 2.4"
     )
+    assert animation._knobs({"forward_only": True, "frame_skip": 1}) == "forward only, frame skip 1"
+    assert animation._knobs({"forward_only": False}) == "no forward only"
     frame = np.zeros((40, 300, 3), np.uint8)  # a HalfCheetah panel is 300 px wide
     long = "surprise-maximising Teacher (no head angle limit)"
     panel = animation._panel(frame, long, "step 0", ended=False)
     strip = panel[: panel.shape[0] - 40]
     ink = np.where((strip < 128).any(axis=(0, 2)))[0]
     assert ink.max() < 300 - 2, "the title runs off the panel"
+
+
+def test_a_panel_names_the_knobs_as_the_environment_holds_them():
+    """A config read back from JSON holds frame_skip 1.0; the title says 1."""
+    episode = render.rollout(
+        lambda obs: np.zeros(6, np.float32),
+        "surprise_lib/SparseHalfCheetah-v0",
+        {"forward_only": True, "frame_skip": 1.0},
+        max_steps=2,
+        frame_every=1,
+        width=32,
+    )
+    assert episode.env_kwargs == {"forward_only": True, "frame_skip": 1}
+    assert type(episode.env_kwargs["frame_skip"]) is int
+    assert animation._knobs(episode.env_kwargs) == "forward only, frame skip 1"
