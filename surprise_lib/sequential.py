@@ -235,13 +235,29 @@ def stopping_stage(plan: Plan, table: pd.DataFrame) -> tuple[int, int]:
     return (done[-1], plan.stages[done[-1] - 1]) if done else (0, 0)
 
 
-def _complete_stages(plan: Plan, table: pd.DataFrame) -> list[int]:
-    """The stages whose seeds every arm of the plan's tests has finished."""
+def _finished_seeds(plan: Plan, table: pd.DataFrame) -> dict[tuple[str, str], set[int]]:
+    """Per arm (method, variant) of the plan's tests, the seeds it has finished."""
     runs = table[table.experiment == plan.experiment]
     seeds = runs.groupby(["method", "variant"]).seed.unique()
-    arms = {arm for t in plan.tests for arm in t.arms()}
-    have = [set(seeds.get(arm, [])) for arm in arms]
+    arms = sorted({arm for t in plan.tests for arm in t.arms()})
+    return {arm: {int(s) for s in seeds.get(arm, [])} for arm in arms}
+
+
+def _complete_stages(plan: Plan, table: pd.DataFrame) -> list[int]:
+    """The stages whose seeds every arm of the plan's tests has finished."""
+    have = _finished_seeds(plan, table).values()
     return [k for k, n in enumerate(plan.stages, 1) if all(set(range(n)) <= h for h in have)]
+
+
+def missing_seeds(plan: Plan, table: pd.DataFrame, stage: int) -> dict[str, tuple[int, ...]]:
+    """Per arm ("method/variant"), the seeds of stages 1 .. ``stage`` that
+    ``table`` holds no finished run of; an arm with none missing is left out."""
+    wanted = set(stage_seeds(plan, stage))
+    return {
+        f"{method}/{variant}": tuple(sorted(wanted - have))
+        for (method, variant), have in _finished_seeds(plan, table).items()
+        if wanted - have
+    }
 
 
 def _look_at(plan: Plan, test: PlanTest, table: pd.DataFrame, stage: int, n: int) -> dict:

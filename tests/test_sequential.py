@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from surprise_lib.cli import main
-from surprise_lib.sequential import Plan, PlanTest, boundaries, look, stage_seeds
+from surprise_lib.sequential import Plan, PlanTest, boundaries, look, missing_seeds, stage_seeds
 from surprise_lib.sweeps import load_sweep
 
 REPO = Path(__file__).resolve().parents[1]
@@ -87,6 +87,22 @@ def test_look_decides_only_on_complete_stages() -> None:
     assert look(_plan(direction="greater", margin=5.0), same).iloc[0].decision == "equivalent"
 
 
+def test_missing_seeds_name_what_a_stage_still_needs() -> None:
+    plan = _plan(direction="greater")
+    table = _table([0.0] * 7, [0.0] * 10)
+    partial = table[~((table.method == "surprise") & table.seed.isin([2, 3]))]
+    assert missing_seeds(plan, partial, 1) == {"surprise/default": (2, 3)}
+    assert missing_seeds(plan, partial, 2) == {
+        "ours/default": (7, 8, 9), "surprise/default": (2, 3),
+    }  # fmt: skip
+    assert missing_seeds(plan, table[table.method == "x"], 1) == {
+        "ours/default": (0, 1, 2, 3, 4), "surprise/default": (0, 1, 2, 3, 4),
+    }  # fmt: skip
+    assert missing_seeds(plan, table, 1) == {}
+    with pytest.raises(ValueError, match="stage must be 1 .. 2; got 3"):
+        missing_seeds(plan, table, 3)
+
+
 def test_a_plan_is_read_at_its_first_deciding_look() -> None:
     """Stages run past the look that decided (ahead of it, or by hand) change
     nothing: a difference that the first look shows, and that later seeds
@@ -160,3 +176,21 @@ def test_sweep_stage_flag(tmp_path: Path, capsys) -> None:
     assert main(["sweep", "smoke", "--stage", "1", "--dry-run"]) == 2
     assert "needs a sweep with a [plan]" in capsys.readouterr().err
     assert main(["sweep", str(plan), "--stage", "1", "--seeds", "3", "--dry-run"]) == 2
+
+
+def test_plan_command_says_which_seeds_the_next_stage_needs(tmp_path: Path, capsys) -> None:
+    """Committed runs of the head-angle plan, some left out: the command names
+    the missing seeds per arm and the command that runs them."""
+    import shutil
+
+    kept = {"ours": range(3), "surprise": range(5)}
+    for method, seeds in kept.items():
+        for seed in seeds:
+            part = Path("halfcheetah-headangle") / method / "default" / f"seed{seed}"
+            shutil.copytree(REPO / "results" / part, tmp_path / part,
+                            ignore=shutil.ignore_patterns("policies"))  # fmt: skip
+    plan = REPO / "plans" / "halfcheetah-headangle.toml"
+    assert main(["plan", str(plan), "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "stage 1 still needs: ours/default seeds 3-9; surprise/default seeds 5-9" in out
+    assert f"next: surprise-lib sweep {plan} --stage 1 --out {tmp_path}" in out
