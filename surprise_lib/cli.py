@@ -320,20 +320,9 @@ def _compact(cmd: CompactCommand) -> int:
     return 0
 
 
-def _ranges(seeds: tuple[int, ...]) -> str:
-    """Seeds as runs of consecutive numbers: (0, 1, 2, 5) -> "0-2, 5"."""
-    runs: list[list[int]] = []
-    for s in seeds:
-        if runs and s == runs[-1][-1] + 1:
-            runs[-1].append(s)
-        else:
-            runs.append([s])
-    return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else f"{r[0]}" for r in runs)
-
-
 def _plan(cmd: PlanCommand) -> int:
     from surprise_lib import results
-    from surprise_lib.sequential import look, missing_seeds
+    from surprise_lib.sequential import standing
     from surprise_lib.sweeps import load_sweep
 
     table = results.load(cmd.out) if cmd.out.is_dir() else None
@@ -343,22 +332,17 @@ def _plan(cmd: PlanCommand) -> int:
         sweep = load_sweep(str(path))
         if sweep.plan is None:
             raise ValueError(f"{path}: no [plan] table")
-        looked = look(sweep.plan, table)
+        where = standing(sweep.plan, table)
         print(
             f"{sweep.name} ({sweep.plan.experiment}; stages of {sweep.plan.stage_size} "
             f"seeds per arm, at most {sweep.plan.max_seeds}):"
         )
-        print(looked.round(4).to_string(index=False, na_rep=""))
-        primary = looked[looked.primary].iloc[0]
-        if primary.decision == "continue":
-            following = int(primary.stage) + 1
-            missing = missing_seeds(sweep.plan, table, following)
-            print(f"stage {following} still needs: " + "; ".join(
-                f"{arm} seeds {_ranges(seeds)}" for arm, seeds in missing.items()
-            ))  # fmt: skip
-            print(f"next: surprise-lib sweep {path} --stage {following} --out {cmd.out}")
+        print(where.looked.round(4).to_string(index=False, na_rep=""))
+        if where.next_stage is not None:
+            print(f"stage {where.next_stage} still needs: {where.needs()}")
+            print(f"next: surprise-lib sweep {path} --stage {where.next_stage} --out {cmd.out}")
         else:
-            print(f"stopped at stage {int(primary.stage)}: {primary.decision}")
+            print(f"stopped at stage {where.stage}: {where.decision}")
         print()
     return 0
 

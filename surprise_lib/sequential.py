@@ -50,11 +50,15 @@ from surprise_lib.stats import decide, per_seed, tost, welch
 __all__ = [
     "Plan",
     "PlanTest",
+    "Standing",
     "boundaries",
     "level",
     "look",
+    "missing_seeds",
     "plan_from_dict",
+    "seed_ranges",
     "stage_seeds",
+    "standing",
     "stopping_stage",
 ]
 
@@ -285,3 +289,51 @@ def _look_at(plan: Plan, test: PlanTest, table: pd.DataFrame, stage: int, n: int
     return {**row, "difference": diff, "p_value": p_welch, "tost_p": p_tost, "z": z,
             "boundary": plan.bounds[stage - 1], "nominal_p": alpha,
             "decision": decision}  # fmt: skip
+
+
+def seed_ranges(seeds: tuple[int, ...] | list[int]) -> str:
+    """Seeds as runs of consecutive numbers: (0, 1, 2, 5) -> "0-2, 5"."""
+    runs: list[list[int]] = []
+    for s in sorted(seeds):
+        if runs and s == runs[-1][-1] + 1:
+            runs[-1].append(s)
+        else:
+            runs.append([s])
+    return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else f"{r[0]}" for r in runs)
+
+
+@dataclass(frozen=True)
+class Standing:
+    """Where one plan stands (:func:`standing`)."""
+
+    looked: pd.DataFrame  # :func:`look`'s rows
+    stage: int  # the stage it is read at (0 before the first)
+    seeds_per_arm: int
+    decision: str  # the primary test's
+    missing: dict[str, tuple[int, ...]]  # per arm, the next stage's seeds not run yet
+
+    @property
+    def next_stage(self) -> int | None:
+        """The stage to run next; None once the plan has stopped."""
+        return self.stage + 1 if self.decision == "continue" else None
+
+    def needs(self) -> str:
+        """The missing seeds in words: "ours/default seeds 6-9; ..."."""
+        return "; ".join(f"{arm} seeds {seed_ranges(s)}" for arm, s in self.missing.items())
+
+
+def standing(plan: Plan, table: pd.DataFrame) -> Standing:
+    """``plan`` read over ``table``: its tests at the stopping stage, the
+    primary test's decision and, while it goes on, the seeds each arm still
+    lacks for the next stage (:func:`missing_seeds`)."""
+    looked = look(plan, table)
+    primary = looked[looked.primary].iloc[0]
+    stage = int(primary.stage)
+    going_on = primary.decision == "continue"
+    return Standing(
+        looked=looked,
+        stage=stage,
+        seeds_per_arm=plan.stages[stage - 1] if stage else 0,
+        decision=str(primary.decision),
+        missing=missing_seeds(plan, table, stage + 1) if going_on else {},
+    )

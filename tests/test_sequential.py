@@ -10,7 +10,16 @@ import pandas as pd
 import pytest
 
 from surprise_lib.cli import main
-from surprise_lib.sequential import Plan, PlanTest, boundaries, look, missing_seeds, stage_seeds
+from surprise_lib.sequential import (
+    Plan,
+    PlanTest,
+    boundaries,
+    look,
+    missing_seeds,
+    seed_ranges,
+    stage_seeds,
+    standing,
+)
 from surprise_lib.sweeps import load_sweep
 
 REPO = Path(__file__).resolve().parents[1]
@@ -101,6 +110,13 @@ def test_missing_seeds_name_what_a_stage_still_needs() -> None:
     assert missing_seeds(plan, table, 1) == {}
     with pytest.raises(ValueError, match="stage must be 1 .. 2; got 3"):
         missing_seeds(plan, table, 3)
+    where = standing(plan, partial)
+    assert (where.stage, where.next_stage, where.decision) == (0, 1, "continue")
+    assert where.needs() == "surprise/default seeds 2-3"
+    done = standing(plan, _table([0.0] * 10, [0.0] * 10))  # decided at stage 1
+    assert (done.stage, done.seeds_per_arm, done.decision) == (1, 5, "equivalent")
+    assert done.next_stage is None and done.missing == {}
+    assert seed_ranges([5, 0, 1, 2, 7, 8]) == "0-2, 5, 7-8" and seed_ranges(()) == ""
 
 
 def test_a_plan_is_read_at_its_first_deciding_look() -> None:
