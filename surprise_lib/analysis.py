@@ -133,10 +133,7 @@ def _judge(claim: Claim, x: np.ndarray, y: np.ndarray, alpha: float, target: flo
     p_welch, low, high = welch(x, y, alpha)
     _, tost_low, tost_high = welch(x, y, 2 * alpha)  # inside ±margin iff TOST decides
     if claim.statistic == FOUND_REWARD:  # 0/1 per seed: Fisher's exact test of the shares
-        from scipy.stats import fisher_exact
-
-        found = [[int(x.sum()), n_a - int(x.sum())], [int(y.sum()), n_b - int(y.sum())]]
-        p_welch = float(fisher_exact(found).pvalue)
+        p_welch, low, high, tost_low, tost_high = _shares(x, y, alpha)
     p_tost = tost(x, y, claim.margin.value)
     difference = float(x.mean() - y.mean())
     spread = math.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2)
@@ -153,6 +150,23 @@ def _judge(claim: Claim, x: np.ndarray, y: np.ndarray, alpha: float, target: flo
         "seeds_for_80": _seeds_for(target, difference, spread, m, alpha, claim.direction),
         "verdict": decide(claim.direction, difference, p_welch, p_tost, alpha),
     }  # fmt: skip
+
+
+def _shares(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[float, ...]:
+    """Two arms of 0/1 per seed: Fisher's exact p of their shares, and
+    Newcombe's intervals of the difference of the shares at 1 - ``alpha`` and
+    1 - 2 ``alpha`` (Welch's would collapse to a point where both arms agree
+    within themselves, as 5 of 5 against 0 of 5 do)."""
+    from scipy.stats import fisher_exact
+    from statsmodels.stats.proportion import confint_proportions_2indep
+
+    k_a, k_b, n_a, n_b = int(x.sum()), int(y.sum()), len(x), len(y)
+    p = float(fisher_exact([[k_a, n_a - k_a], [k_b, n_b - k_b]]).pvalue)
+    bounds = [
+        confint_proportions_2indep(k_a, n_a, k_b, n_b, method="newcomb", alpha=level)
+        for level in (alpha, 2 * alpha)
+    ]
+    return p, *(float(b) for pair in bounds for b in pair)
 
 
 def claims(
@@ -183,7 +197,8 @@ def claims(
     ``sd_b``, ``difference`` (mean a - mean b) with its Welch ``ci_low`` and
     ``ci_high`` at level 1 - ``alpha``, ``p_value`` of the row's ``test``
     (Welch's t for a claimed difference, TOST at ``margin`` for a claimed
-    sameness), ``verdict`` (one of :data:`VERDICTS`), then ``expected``,
+    sameness; for a share of seeds, :data:`FOUND_REWARD`, Fisher's exact test
+    and Newcombe's intervals of the difference of shares), ``verdict`` (one of :data:`VERDICTS`), then ``expected``,
     ``margin``, ``p_welch``, ``p_tost``, ``tost_low`` and ``tost_high`` (the
     1 - 2 ``alpha`` Welch interval, which lies within ±``margin`` exactly when
     TOST at ``alpha`` shows the arms alike), ``power`` (reached at the observed

@@ -329,6 +329,15 @@ def test_finding_vimes_sparse_reward_is_judged_by_fishers_exact_test():
     assert row.test == "Fisher exact" and (row.mean_a, row.mean_b) == (0.8, 0.0)
     assert row.p_value == pytest.approx(fisher_exact([[4, 1], [0, 5]]).pvalue)
     assert row.verdict == "reproduced"
+    # Newcombe's interval of the difference of shares, not Welch's: it stays an
+    # interval, inside [-1, 1], when the arms agree within themselves.
+    assert 0 < row.ci_low < 0.8 < row.ci_high <= 1
+    assert row.ci_low < row.tost_low < row.tost_high <= row.ci_high
+    everyone = pd.concat([runs("surprise", [1] * 5), runs("trpo", [0] * 5)])
+    rows = analysis.claims("unused", claim="C1 baselines fail", table=everyone)
+    row = rows[(rows.arm_a == "surprise/vime-reward") & (rows.arm_b == "trpo/vime-reward")]
+    assert row.iloc[0].ci_low == pytest.approx(0.3855, abs=1e-4)  # 5/5 against 0/5
+    assert row.iloc[0].ci_high == pytest.approx(1.0)
 
 
 def test_titled_tables_carry_their_caption_and_plain_numbers() -> None:
