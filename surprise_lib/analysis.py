@@ -198,7 +198,8 @@ def claims(
     ``ci_high`` at level 1 - ``alpha``, ``p_value`` of the row's ``test``
     (Welch's t for a claimed difference, TOST at ``margin`` for a claimed
     sameness; for a share of seeds, :data:`FOUND_REWARD`, Fisher's exact test
-    and Newcombe's intervals of the difference of shares), ``verdict`` (one of :data:`VERDICTS`), then ``expected``,
+    and Newcombe's intervals of the difference of shares), ``verdict`` (one
+    of :data:`VERDICTS`), then ``expected``,
     ``margin``, ``p_welch``, ``p_tost``, ``tost_low`` and ``tost_high`` (the
     1 - 2 ``alpha`` Welch interval, which lies within ±``margin`` exactly when
     TOST at ``alpha`` shows the arms alike), ``power`` (reached at the observed
