@@ -132,9 +132,9 @@ def _judge(claim: Claim, x: np.ndarray, y: np.ndarray, alpha: float, target: flo
         return {**row, "verdict": "inconclusive"}
     p_welch, low, high = welch(x, y, alpha)
     _, tost_low, tost_high = welch(x, y, 2 * alpha)  # inside ±margin iff TOST decides
-    if claim.statistic == FOUND_REWARD:  # 0/1 per seed: Fisher's exact test of the shares
-        p_welch, low, high, tost_low, tost_high = _shares(x, y, alpha)
     p_tost = tost(x, y, claim.margin.value)
+    if claim.statistic == FOUND_REWARD:  # 0/1 per seed: tests of the two shares
+        p_welch, p_tost, low, high, tost_low, tost_high = _shares(x, y, alpha, claim.margin.value)
     difference = float(x.mean() - y.mean())
     spread = math.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2)
     m = claim.margin.value
@@ -152,21 +152,28 @@ def _judge(claim: Claim, x: np.ndarray, y: np.ndarray, alpha: float, target: flo
     }  # fmt: skip
 
 
-def _shares(x: np.ndarray, y: np.ndarray, alpha: float) -> tuple[float, ...]:
-    """Two arms of 0/1 per seed: Fisher's exact p of their shares, and
-    Newcombe's intervals of the difference of the shares at 1 - ``alpha`` and
-    1 - 2 ``alpha`` (Welch's would collapse to a point where both arms agree
-    within themselves, as 5 of 5 against 0 of 5 do)."""
+def _shares(x: np.ndarray, y: np.ndarray, alpha: float, margin: float) -> tuple[float, ...]:
+    """Two arms of 0/1 per seed: Fisher's exact p of their shares, the TOST p
+    of the difference of the shares within ±``margin`` (statsmodels'
+    ``tost_proportions_2indep``), and Newcombe's intervals of that difference
+    at 1 - ``alpha`` and 1 - 2 ``alpha``. The t-based tests would collapse
+    where both arms agree within themselves: Welch's interval to a point at 5
+    of 5 against 0 of 5, TOST to "equivalent" at 5 of 5 against 2 of 2."""
     from scipy.stats import fisher_exact
-    from statsmodels.stats.proportion import confint_proportions_2indep
+    from statsmodels.stats.proportion import (
+        confint_proportions_2indep,
+        tost_proportions_2indep,
+    )
 
     k_a, k_b, n_a, n_b = int(x.sum()), int(y.sum()), len(x), len(y)
     p = float(fisher_exact([[k_a, n_a - k_a], [k_b, n_b - k_b]]).pvalue)
+    with np.errstate(divide="ignore", invalid="ignore"):  # shares of 0 or 1
+        p_tost = float(tost_proportions_2indep(k_a, n_a, k_b, n_b, -margin, margin).pvalue)
     bounds = [
         confint_proportions_2indep(k_a, n_a, k_b, n_b, method="newcomb", alpha=level)
         for level in (alpha, 2 * alpha)
     ]
-    return p, *(float(b) for pair in bounds for b in pair)
+    return p, p_tost, *(float(b) for pair in bounds for b in pair)
 
 
 def claims(

@@ -338,6 +338,12 @@ def test_finding_vimes_sparse_reward_is_judged_by_fishers_exact_test():
     row = rows[(rows.arm_a == "surprise/vime-reward") & (rows.arm_b == "trpo/vime-reward")]
     assert row.iloc[0].ci_low == pytest.approx(0.3855, abs=1e-4)  # 5/5 against 0/5
     assert row.iloc[0].ci_high == pytest.approx(1.0)
+    # Both arms always find it, but 2 seeds cannot show the shares alike: TOST
+    # on the shares, not a t-test on two constant arms, which read "equivalent".
+    few = pd.concat([runs("surprise", [1] * 5), runs("ppo", [1] * 2)])
+    rows = analysis.claims("unused", claim="C1 baselines fail", table=few)
+    row = rows[(rows.arm_a == "surprise/vime-reward") & (rows.arm_b == "ppo/vime-reward")]
+    assert row.iloc[0].verdict == "inconclusive" and row.iloc[0].p_tost > 0.5
 
 
 def test_titled_tables_carry_their_caption_and_plain_numbers() -> None:
