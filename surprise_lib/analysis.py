@@ -130,11 +130,12 @@ def _judge(claim: Claim, x: np.ndarray, y: np.ndarray, alpha: float, target: flo
     if n_a < 2 or n_b < 2:  # not testable yet
         row.update(dict.fromkeys(_JUDGED, nan))
         return {**row, "verdict": "inconclusive"}
-    p_welch, low, high = welch(x, y, alpha)
-    _, tost_low, tost_high = welch(x, y, 2 * alpha)  # inside ±margin iff TOST decides
-    p_tost = tost(x, y, claim.margin.value)
     if claim.statistic == FOUND_REWARD:  # 0/1 per seed: tests of the two shares
         p_welch, p_tost, low, high, tost_low, tost_high = _shares(x, y, alpha, claim.margin.value)
+    else:
+        p_welch, low, high = welch(x, y, alpha)
+        _, tost_low, tost_high = welch(x, y, 2 * alpha)  # inside ±margin iff TOST decides
+        p_tost = tost(x, y, claim.margin.value)
     difference = float(x.mean() - y.mean())
     spread = math.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2)
     m = claim.margin.value
@@ -184,13 +185,13 @@ def claims(
     last: int = 20,
     power: float = 0.8,
     table: pd.DataFrame | None = None,
-    plans: Iterable[Plan] | None = None,
+    plans: Iterable[Plan] | str | Path | None = None,
 ) -> pd.DataFrame:
     r"""The verdict table: one row per comparison of :data:`CLAIMS`, judged
     over the runs in ``results_dir``.
 
-    A comparison that a plan test follows (``plans``, from
-    :func:`surprise_lib.sweeps.load_plans`) is judged on the seeds of the plan's
+    A comparison that a plan test follows (``plans``: a folder of plan files,
+    or the plans :func:`surprise_lib.sweeps.load_plans` read) is judged on the seeds of the plan's
     :func:`~surprise_lib.sequential.stopping_stage`, at its boundary's level;
     a row no plan test follows reads the arms a plan runs at that stage too,
     but at ``alpha``. Columns ``stage`` ("2 of 5"; empty without a plan),
@@ -229,10 +230,23 @@ def claims(
         raise ValueError(f"power must be in (0, 1), got {power!r}")
     if table is None:
         table = results.load(results_dir)
-    plans = tuple(plans or ())
+    plans = _plans(plans)
     followed = {_plan_key(p.experiment, t): p for p in plans for t in p.tests}
     rows = [_claim_row(c, table, last, alpha, power, followed, plans) for c in chosen]
     return pd.DataFrame(rows)[list(_ORDER)]
+
+
+def _plans(plans: Iterable[Plan] | str | Path | None) -> tuple[Plan, ...]:
+    """``plans`` as a tuple of plans: a folder is read with ``load_plans``."""
+    if isinstance(plans, (str, Path)):
+        from surprise_lib.sweeps import load_plans
+
+        return tuple(load_plans(plans))
+    plans = tuple(plans or ())
+    for p in plans:
+        if not isinstance(p, Plan):
+            raise TypeError(f"plans must be a folder of plan files or Plan objects; got {p!r}")
+    return plans
 
 
 def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: float,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -357,3 +358,23 @@ def test_titled_tables_carry_their_caption_and_plain_numbers() -> None:
         assert shown in html, shown
     styled = analysis.titled(frame.style.format("{:.1f}"), "As styled").to_html()
     assert "<caption>As styled</caption>" in styled and "113.5" in styled
+
+
+def test_claims_reads_a_folder_of_plans_and_names_a_bad_one(tmp_path: Path) -> None:
+    """``plans`` may be the plans folder itself; anything that is not a plan is
+    refused by name instead of failing deep inside."""
+    from surprise_lib.sweeps import load_plans
+
+    plans_dir = Path(__file__).parents[1] / "plans"
+    table = pd.concat([
+        _runs("mountaincar-power", m, 0.5 + 0.01 * np.arange(12), "teacher_mean_abs_action")
+        for m in ("ours", "surprise")
+    ])  # fmt: skip
+    by_folder = analysis.claims("unused", claim="C3", table=table, plans=plans_dir)
+    by_list = analysis.claims("unused", claim="C3", table=table, plans=load_plans(plans_dir))
+    pd.testing.assert_frame_equal(by_folder, by_list)
+    assert by_folder.iloc[0].stage == "1 of 5"
+    with pytest.raises(TypeError, match="plans must be a folder of plan files.*'C3'"):
+        analysis.claims("unused", claim="C3", table=table, plans=["C3"])
+    with pytest.raises(ValueError, match="no plans folder"):
+        analysis.claims("unused", claim="C3", table=table, plans=tmp_path / "none")
