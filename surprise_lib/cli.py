@@ -321,13 +321,14 @@ def _compact(cmd: CompactCommand) -> int:
 
 
 def _plan(cmd: PlanCommand) -> int:
-    from surprise_lib import results
+    from surprise_lib import report, results
     from surprise_lib.sequential import standing
     from surprise_lib.sweeps import load_sweep
 
     table = results.load(cmd.out) if cmd.out.is_dir() else None
     if table is None:
         raise ValueError(f"no results folder {cmd.out}")
+    finished = report.finished_manifests(cmd.out)
     for path in cmd.plans:
         sweep = load_sweep(str(path))
         if sweep.plan is None:
@@ -341,6 +342,13 @@ def _plan(cmd: PlanCommand) -> int:
         if where.next_stage is not None:
             print(f"stage {where.next_stage} still needs: {where.needs()}")
             print(f"next: surprise-lib sweep {path} --stage {where.next_stage} --out {cmd.out}")
+            commits = report.plan_commits(cmd.out, sweep.plan, finished)
+            if len(commits):
+                made = ", ".join(f"{c} ({n})" for c, n in commits.items())
+                print(
+                    f"its runs so far, by commit (runs): {made}; run the next stage "
+                    f"from {commits.index[-1]}, the latest, to add no code version"
+                )
         else:
             print(f"stopped at stage {where.stage}: {where.decision}")
         print()

@@ -14,7 +14,15 @@ import numpy as np
 import pandas as pd
 from pandas.io.formats.style import Styler
 
-__all__ = ["FIGURES", "code_versions", "describe", "titled", "verdict_table"]
+__all__ = [
+    "FIGURES",
+    "code_versions",
+    "describe",
+    "finished_manifests",
+    "plan_commits",
+    "titled",
+    "verdict_table",
+]
 
 
 #: What a table shows where an arm has too few seeds for a number.
@@ -156,14 +164,10 @@ def code_versions(results_dir: str | Path, *, per: str = "experiment") -> pd.Dat
     (distinct CPU models), and each commit (12 characters) with its number of
     runs, in the order of the runs' start.
     """
-    from surprise_lib import checks, results
+    from surprise_lib import checks
 
     checks.one_of("per", per, ("experiment", "figure"))
-    root = Path(results_dir)
-    if not root.is_dir():
-        raise ValueError(f"{root}: no such results folder")
-    manifests = [results.read_manifest(d) for d in results.run_dirs(root)]
-    done = pd.DataFrame([m for m in manifests if m["status"] == "done"])
+    done = finished_manifests(results_dir)
     groups = []
     for figure, members in FIGURES.items():
         parts = [(experiment, variant, done[(done.experiment == experiment)
@@ -184,3 +188,33 @@ def code_versions(results_dir: str | Path, *, per: str = "experiment") -> pd.Dat
         })  # fmt: skip
     table = pd.DataFrame(rows)
     return table.drop(columns=["experiment", "variant"]) if per == "figure" else table
+
+
+def finished_manifests(results_dir: str | Path) -> pd.DataFrame:
+    """The manifests of the finished runs under ``results_dir``, one row each."""
+    from surprise_lib import results
+
+    root = Path(results_dir)
+    if not root.is_dir():
+        raise ValueError(f"{root}: no such results folder")
+    manifests = [results.read_manifest(d) for d in results.run_dirs(root)]
+    return pd.DataFrame([m for m in manifests if m["status"] == "done"])
+
+
+def plan_commits(results_dir: str | Path, plan, finished: pd.DataFrame | None = None) -> pd.Series:
+    """The git commits (12 characters) that made the finished runs of ``plan``'s
+    arms, with their numbers of runs, ordered by each commit's latest run.
+
+    The last entry is the commit to run the plan's next stage from, so that a
+    stage adds no code version of its own; the Reproduction report checks
+    versions against each other where it can. ``finished`` reuses the
+    manifests of :func:`finished_manifests`."""
+    done = finished_manifests(results_dir) if finished is None else finished
+    arms = {arm for test in plan.tests for arm in test.arms()}
+    if done.empty:
+        return pd.Series(dtype=int, name="runs")
+    arm = pd.Series(list(zip(done.method, done.variant, strict=True)), index=done.index)
+    mine = done[(done.experiment == plan.experiment) & arm.isin(arms)]
+    latest = mine.groupby(mine.git_commit.str[:12]).started.max().sort_values()
+    counts = mine.git_commit.str[:12].value_counts()
+    return counts.reindex(latest.index).rename("runs").rename_axis("commit")

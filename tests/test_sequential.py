@@ -3,6 +3,7 @@ a simulation, the decisions on synthetic arms, the plan files and --stage."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -210,3 +211,11 @@ def test_plan_command_says_which_seeds_the_next_stage_needs(tmp_path: Path, caps
     out = capsys.readouterr().out
     assert "stage 1 still needs: ours/default seeds 3-9; surprise/default seeds 5-9" in out
     assert f"next: surprise-lib sweep {plan} --stage 1 --out {tmp_path}" in out
+    # The commits that made the copied runs, the latest last: the next stage's.
+    starts = {}
+    for manifest in tmp_path.glob("halfcheetah-headangle/*/default/seed*/manifest.json"):
+        m = json.loads(manifest.read_text())
+        starts[m["git_commit"][:12]] = max(starts.get(m["git_commit"][:12], ""), m["started"])
+    latest = max(starts, key=starts.get)
+    assert f"run the next stage from {latest}, the latest" in out
+    assert all(f"{c} (" in out for c in starts)
