@@ -35,6 +35,7 @@ the plan is read at its first deciding look (:func:`stopping_stage`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -79,6 +80,13 @@ def boundaries(fractions, alpha: float = 0.05, points: int = 2001) -> np.ndarray
         raise ValueError(f"fractions must increase within (0, 1]; got {list(t)}")
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must lie in (0, 1); got {alpha}")
+    # Every look of every plan asks again; the integration takes about a second.
+    return _boundaries(tuple(t.tolist()), float(alpha), int(points)).copy()
+
+
+@functools.lru_cache(maxsize=128)
+def _boundaries(fractions: tuple[float, ...], alpha: float, points: int) -> np.ndarray:
+    t = np.asarray(fractions)
     spent = 2 - 2 * norm.cdf(norm.ppf(1 - alpha / 4) / np.sqrt(t))  # per side, cumulative
     c = np.empty(len(t))
     c[0] = norm.ppf(1 - spent[0])
@@ -273,7 +281,8 @@ def _look_at(plan: Plan, test: PlanTest, table: pd.DataFrame, stage: int, n: int
     }  # fmt: skip
     if stage == 0:
         return {**row, "decision": "continue"}
-    values = per_seed(table, test.statistic, last=test.last)
+    mine = table[table.experiment == plan.experiment]  # per_seed over all runs is slow
+    values = per_seed(mine, test.statistic, last=test.last)
     (ma, va), (mb, vb) = test.arms()
     a_all, b_all = _arm(values, plan, ma, va), _arm(values, plan, mb, vb)
     x = a_all[a_all.index < n].to_numpy(float)
