@@ -11,15 +11,16 @@ Two controls, both ipywidgets:
   is already in the page.
 * :func:`live_control` needs a kernel (JupyterLab): any weights, any Student,
   a short run trained there and then, its curves redrawn after every epoch
-  beside the grid's nearest cell. :func:`live_config` refuses a run that would
-  take longer than :data:`LIVE_LIMIT_SECONDS`; :func:`live_run` is the
-  callback, usable (and tested) without any widget.
+  beside the grid's nearest cell. :func:`live_config` refuses a run of more
+  than :data:`LIVE_MAX_STEPS` Teacher steps in all (epochs x steps per epoch x
+  seeds), a size, not a time, so that the same request is allowed on every
+  machine; :func:`live_run` is the callback, usable (and tested) without any
+  widget.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import replace
@@ -33,16 +34,20 @@ import pandas as pd
 from surprise_lib import checks, plots
 from surprise_lib.batching import BatchLoop
 from surprise_lib.config import TeachingConfig
-from surprise_lib.costs import batch_seconds
 from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.eta_grid import LAST, cell_figure, final_returns, grid_runs, png
 from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, ETA_MULTIPLIERS, eta_grid_values
 from surprise_lib.training import train
 
-__all__ = ["LIVE_LIMIT_SECONDS", "grid_explorer", "live_config", "live_control", "live_run"]
+__all__ = ["LIVE_MAX_STEPS", "grid_explorer", "live_config", "live_control", "live_run"]
 
 #: The longest run (estimated single-core seconds) the live control starts.
-LIVE_LIMIT_SECONDS = 60.0
+#: The most Teacher environment steps a live run may take, over all its seeds
+#: (epochs x batch_size x seeds): 40 MountainCar epochs of 1000 steps for each
+#: of three seeds, or 6 HalfCheetah epochs of 5000 steps for five. It bounds
+#: the run's size rather than its time, so a request allowed on one machine is
+#: allowed on every other; on a slow laptop such a run takes a few minutes.
+LIVE_MAX_STEPS = 120_000
 
 
 def _caption(finals: dict[str, pd.DataFrame], experiment: str, cell: tuple[float, float]) -> str:
@@ -113,17 +118,17 @@ def live_config(
     epochs: int,
     student_env_kwargs: Mapping[str, Any] | None = None,
     seed: int = 0,
-    limit_seconds: float = LIVE_LIMIT_SECONDS,
     seeds: int = 1,
+    max_steps: int = LIVE_MAX_STEPS,
 ) -> TeachingConfig:
     """The configuration of a live run (``ours``; the paper's other settings).
 
     ``student_env_kwargs`` replaces the experiment's Student (e.g.
     ``{"x_limit": 1.8}`` on Cart-Pole). Bad weights, epochs or keyword
-    arguments raise the library's own ``ValueError``; a run estimated to take
-    more than ``limit_seconds`` on one core raises one that names the
-    longest allowed length. ``seeds`` is how many seeds :func:`live_run` will
-    train beside each other in one batch (the estimate covers them all).
+    arguments raise the library's own ``ValueError``; so does a run of more
+    than ``max_steps`` Teacher steps over all its seeds, with the most epochs
+    allowed. ``seeds`` is how many seeds :func:`live_run` will train beside
+    each other in one batch.
     """
     changes: dict[str, Any] = {"experiment": experiment, "method": "ours", "seed": seed,
                                "eta0_teacher": eta0_teacher, "eta0_student": eta0_student,
@@ -131,13 +136,17 @@ def live_config(
     if student_env_kwargs is not None:
         changes["student_env_kwargs"] = dict(student_env_kwargs)
     cfg = TeachingConfig.from_dict(changes)
-    cost = batch_seconds(cfg, checks.integer("seeds", seeds))
-    if cost > checks.positive("limit_seconds", limit_seconds):
-        most = max(1, math.floor(cfg.epochs * limit_seconds / cost))
+    seeds = checks.integer("seeds", seeds)
+    steps = cfg.epochs * cfg.batch_size * seeds
+    if steps > checks.integer("max_steps", max_steps):
+        most = max_steps // (cfg.batch_size * seeds)
+        allowed = (
+            f"at most {most} epochs with {seeds} seed{'s' * (seeds > 1)}" if most else "fewer seeds"
+        )
         raise ValueError(
-            f"{epochs} epochs of {experiment} ({seeds} seed{'s' * (seeds > 1)}) would take "
-            f"about {cost:.0f} s; the live control "
-            f"runs at most {limit_seconds:.0f} s here (at most {most} epochs). Longer runs: "
+            f"{epochs} epochs of {cfg.batch_size} {experiment} steps for {seeds} "
+            f"seed{'s' * (seeds > 1)} is {steps:,} Teacher steps; the live control "
+            f"trains at most {max_steps:,} ({allowed}). Longer runs: "
             f"`surprise-lib run` in a terminal."
         )
     return cfg

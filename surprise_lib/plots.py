@@ -5,7 +5,6 @@ Every chapter starts with::
     from surprise_lib import plots
 
     plots.style()
-    QUICK = plots.quick()
 
 and then draws with the colours and functions below, so the Teacher is the
 same blue and the Student the same red on every page:
@@ -29,7 +28,6 @@ returns the Axes, so a chapter can add to the picture.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
@@ -62,7 +60,6 @@ __all__ = [
     "method_name",
     "mountaincar_grid",
     "phase_portrait",
-    "quick",
     "state_map",
     "style",
     "surprise_map",
@@ -130,16 +127,6 @@ def style() -> None:
     """Set the book's matplotlib defaults; figures shown carry their words too."""
     mpl.rcParams.update(_RC)
     figure_text.install()
-
-
-def quick() -> bool:
-    """Whether the chapters run in their quick mode, as the tests and CI do.
-
-    True when the environment variable ``SURPRISE_QUICK`` is set to anything
-    but ``""``, ``"0"`` or ``"false"``: fewer epochs and steps, so the numbers
-    differ from the full-mode ones that the prose quotes.
-    """
-    return os.environ.get("SURPRISE_QUICK", "").strip().lower() not in ("", "0", "false")
 
 
 def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.5, 3.6)) -> Axes:

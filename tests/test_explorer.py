@@ -180,8 +180,16 @@ def test_live_config_gives_the_librarys_errors(changes: dict, field: str) -> Non
 
 
 def test_live_config_refuses_long_runs_and_bad_students() -> None:
-    with pytest.raises(ValueError, match=r"runs at most 60 s here \(at most \d+ epochs\)"):
+    refusal = r"is 1,000,000 Teacher steps; .* at most 120,000 \(at most 24 epochs with 1 seed\)"
+    with pytest.raises(ValueError, match=refusal):
         explorer.live_config("halfcheetah-headangle", 0.001, 0.001, 200)
+    # The limit is a size: the chapter's request (40 epochs, 3 seeds) is allowed
+    # on every machine, one epoch more is not.
+    assert explorer.live_config(EXPERIMENT, 0.01, 0.5, 40, seeds=3).epochs == 40
+    with pytest.raises(ValueError, match=r"at most 40 epochs with 3 seeds"):
+        explorer.live_config(EXPERIMENT, 0.01, 0.5, 41, seeds=3)
+    with pytest.raises(ValueError, match="seeds must be an integer >= 1, got 0"):
+        explorer.live_config(EXPERIMENT, 0.01, 0.5, 5, seeds=0)
     with pytest.raises(ValueError, match="unknown keyword argument"):
         explorer.live_config(EXPERIMENT, 0.01, 0.05, 5, {"pwer": 0.5})
     cfg = explorer.live_config("cartpole", 0.005, 0.005, 5, {"x_limit": 1.8})
@@ -197,7 +205,7 @@ def test_live_run_reports_every_epoch_and_equals_the_librarys_run() -> None:
     columns = [c for c in reference.columns if c != "wall_time_s"]
     one = history[history.seed == 1].reset_index(drop=True)
     pd.testing.assert_frame_equal(one[columns], reference[columns])
-    with pytest.raises(ValueError, match=r"\(3 seeds\) would take about"):
+    with pytest.raises(ValueError, match=r"for 3 seeds is 600,000 Teacher steps"):
         explorer.live_config("halfcheetah-headangle", 0.001, 0.001, 40, seeds=3)
 
 

@@ -50,7 +50,7 @@ WIDGETS = "widgets.ipynb"
 START_TIMEOUT_S = 90
 STOP_TIMEOUT_S = 20
 TIMEOUT_MS = 30_000
-RUN_TIMEOUT_MS = 300_000  # Run All on a busy machine, in quick mode
+RUN_TIMEOUT_MS = 600_000  # Run All on a busy machine
 STARTED_MS = 10_000
 IDLE = ".jp-NotebookPanel .jp-Notebook-ExecutionIndicator[data-status='idle']"
 
@@ -212,7 +212,6 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
     env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
     env.setdefault("MUJOCO_GL", "egl")
     env.update(
-        SURPRISE_QUICK="1",  # the chapter's short live runs
         JUPYTER_CONFIG_DIR=str(tmp / "config"),
         JUPYTER_DATA_DIR=str(tmp / "data"),
         JUPYTER_RUNTIME_DIR=str(tmp / "runtime"),

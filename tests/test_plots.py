@@ -54,18 +54,6 @@ def test_style_sets_rcparams():
     assert matplotlib.rcParams["figure.dpi"] == 90
 
 
-@pytest.mark.parametrize(
-    ("value", "expected"),
-    [(None, False), ("", False), ("0", False), ("false", False), ("1", True), ("yes", True)],
-)
-def test_quick_reads_the_environment(monkeypatch, value, expected):
-    if value is None:
-        monkeypatch.delenv("SURPRISE_QUICK", raising=False)
-    else:
-        monkeypatch.setenv("SURPRISE_QUICK", value)
-    assert plots.quick() is expected
-
-
 def test_mean_std_by_hand():
     stats = plots.mean_std(tiny_runs().query("method == 'ours'"), "teacher_return")
     np.testing.assert_allclose(stats["mean"], [0.0, 25.0, 75.0])
