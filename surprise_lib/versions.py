@@ -1,4 +1,5 @@
-"""Do two code versions give the same results? Batched against single-process runs.
+"""Do two code versions give the same results? Batched against single-process
+runs, and one CPU model against another.
 
 Batched runs (:func:`surprise_lib.teaching.run_batch`) round their arithmetic
 differently from runs of one process each, and over hundreds of epochs the
@@ -7,6 +8,11 @@ join one comparison, the same experiments are run both ways (a variant label
 keeps them apart, e.g. ``sweeps/fig2-cartpole-batched.toml``) and compared
 here, one statistic per seed: Welch's t-test on the means and a two-sample
 Kolmogorov-Smirnov test on the distributions, and the mean curves.
+
+The same run (configuration, seed, code) also has another history on another
+CPU model, because torch's kernels round differently there: bit-identity holds
+within one CPU model only. :func:`cpu_check` asks whether the committed runs
+of two CPU models are draws from one distribution.
 """
 
 from __future__ import annotations
@@ -83,6 +89,44 @@ def batching_check(
     batched = {r for r in runs.run.unique() if results.read_manifest(Path(root) / r).get("batch")}
     split = runs.assign(variant=np.where(runs.run.isin(batched), "batched", "alone"))
     return version_check(split, experiments, ("alone", "batched"), last=last, alpha=alpha)
+
+
+def cpu_check(
+    table: pd.DataFrame,
+    root: str | Path,
+    variant: str = "default",
+    *,
+    minimum: int = 5,
+    last: int = 20,
+    alpha: float = 0.05,
+) -> pd.DataFrame:
+    """:func:`version_check` of the runs of ``variant`` in ``table`` (loaded
+    from the results folder ``root``), split by the CPU model their manifests
+    name: the model with more runs (a; on a tie, the first by name) against the
+    other (b), for every
+    experiment with at least ``minimum`` runs on each. Its column ``cpus``
+    names the two. In the committed results the CPU model goes with the code
+    version and the seeds each machine ran, so a row that differs says the
+    two groups differ, not that the CPU made them."""
+    from surprise_lib import results
+
+    runs = table[table.variant == variant]
+    cpu = pd.Series(
+        {r: results.read_manifest(Path(root) / r).get("cpu") for r in runs.run.unique()}
+    )
+    rows = []
+    for experiment in sorted(runs.experiment.unique()):
+        here = runs[runs.experiment == experiment]
+        counts = cpu[here.run.unique()].value_counts()
+        counts = counts[counts >= minimum]
+        models = sorted(counts.index, key=lambda m: (-counts[m], m))[:2]
+        if len(models) < 2:
+            continue
+        label = here.run.map(cpu).map({models[0]: "a", models[1]: "b"})
+        split = here[label.notna()].assign(variant=label[label.notna()])
+        found = version_check(split, (experiment,), ("a", "b"), last=last, alpha=alpha)
+        rows.append(found.assign(cpus=f"{models[0]} (a), {models[1]} (b)"))
+    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
 
 def version_figure(

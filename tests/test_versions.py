@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from surprise_lib.versions import batching_check, version_check, version_figure
+from surprise_lib.versions import batching_check, cpu_check, version_check, version_figure
 
 
 def fake_runs(shift: float) -> pd.DataFrame:
@@ -55,3 +55,20 @@ def test_batching_check_splits_one_variant_by_the_manifests(tmp_path, monkeypatc
     assert not check.same.any() and check.difference.iloc[0] < -20
     alone = runs[runs.run.str.startswith("default")]
     assert batching_check(alone, tmp_path, ("cartpole-xlimit",)).empty
+
+
+def test_cpu_check_splits_one_variant_by_the_cpu_its_manifests_name(tmp_path, monkeypatch):
+    from surprise_lib import results
+
+    runs = fake_runs(30.0).assign(variant="default")
+    cpu = {run: "AMD EPYC" if run.startswith("batched") else "Intel Xeon" for run in runs.run}
+    monkeypatch.setattr(
+        results, "read_manifest", lambda d: {"cpu": cpu[d.relative_to(tmp_path).as_posix()]}
+    )
+    check = cpu_check(runs, tmp_path)
+    assert list(check.who) == ["Teacher", "Student"] and (check.n_a == 10).all()
+    assert not check.same.any() and abs(check.difference.iloc[0]) > 20
+    assert set(check.cpus) == {"AMD EPYC (a), Intel Xeon (b)"}  # a tie: by name
+    assert cpu_check(runs, tmp_path, minimum=11).empty  # too few runs on each
+    same = fake_runs(0.0).assign(variant="default")
+    assert cpu_check(same, tmp_path).same.all()
