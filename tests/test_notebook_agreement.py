@@ -37,6 +37,22 @@ def chapter3():
     return simplified("03_surprise.ipynb")
 
 
+def test_chapter2_model_and_fit_by_hand_match_the_library(chapter2):
+    g = torch.Generator().manual_seed(3)
+    obs, act, next_obs = torch.randn(150, 2, generator=g), torch.rand(150, 1), torch.randn(150, 2)
+    library = GaussianDynamics(2, 1, hidden_sizes=(64, 64, 64), seed=7)
+    by_hand = chapter2["GaussianByHand"](2, 1)
+    by_hand.load_state_dict(library.state_dict(), strict=False)
+    hand = chapter2["fit_by_hand"](by_hand, obs, act, next_obs, n_steps=30)
+    assert np.allclose(hand, library.fit(obs, act, next_obs, n_steps=30), atol=1e-5)
+    for a, b in zip(by_hand.parameters(), library.parameters(), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
+    mean, log_var = by_hand(obs, act)
+    torch.testing.assert_close(mean, library(obs, act).mean, atol=1e-6, rtol=0)
+    other = GaussianDynamics(2, 1, hidden_sizes=(64, 64, 64), seed=8)  # the check can fail
+    assert not torch.allclose(mean, other(obs, act).mean, atol=1e-3)
+
+
 def test_chapter2_nll_by_hand_matches_library(chapter2):
     """nll_by_hand equals gaussian_nll on random inputs (rel. 1e-5)."""
     g = torch.Generator().manual_seed(0)
