@@ -646,3 +646,18 @@ def test_batched_halfcheetah_continues_exactly_from_a_saved_state(source):
     for ours, ref in zip(_run(resumed, actions), _run(first, actions), strict=True):
         for a, b in zip(ours, ref, strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("x_limit", [1.2, 2.4, 3.6])
+def test_a_cart_at_the_end_of_its_track_is_drawn_whole(x_limit):
+    """The picture reaches past the track's ends by a pole length, so the cart and
+    its pole stay inside it even at |x| = x_limit (the physics still end there)."""
+    env = gym.make("surprise_lib/CartPoleSwingUp-v0", x_limit=x_limit, render_mode="rgb_array")
+    env.reset(seed=0)
+    for side in (1, -1):
+        env.unwrapped.state = np.array([side * x_limit, 0.0, side * np.pi / 2, 0.0])
+        image = env.render()
+        # The cart: columns with a tall run of black (the track is a one-pixel line).
+        cart = np.flatnonzero((image[:, :, 0] < 100).sum(axis=0) >= 10)
+        assert cart.size and cart.min() > 0 and cart.max() < image.shape[1] - 1, (x_limit, side)
+    assert env.unwrapped.x_limit == x_limit

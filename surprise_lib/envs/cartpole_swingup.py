@@ -44,6 +44,8 @@ from surprise_lib.envs._batched import BatchedClassicEnv
 GRAVITY = 9.8
 CART_MASS = 1.0
 HALF_LENGTH = 0.5
+# Metres of picture beyond each end of the track: the pole's full length.
+RENDER_MARGIN = 2 * HALF_LENGTH
 FORCE_MAG = 10.0
 TAU = 0.02
 UPRIGHT_RAD = 12 * 2 * math.pi / 360  # within 12 degrees of upright
@@ -157,8 +159,13 @@ class CartPoleSwingUpEnv(CartPoleEnv):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         super().__init__(render_mode=render_mode)
-        # Keep the parent's attributes consistent: its renderer reads them.
-        self.x_limit = self.x_threshold = x_limit
+        # Keep the parent's attributes consistent: its renderer reads them. The
+        # renderer draws the track from -x_threshold to +x_threshold, so a cart
+        # at the end of its track would be cut in half at the picture's edge;
+        # a margin of one pole length keeps cart and pole inside the picture.
+        # (Only the renderer reads x_threshold; the physics use x_limit.)
+        self.x_limit = x_limit
+        self.x_threshold = x_limit + RENDER_MARGIN
         self.masspole = pole_mass
         self.total_mass = CART_MASS + pole_mass
         self.polemass_length = pole_mass * HALF_LENGTH
