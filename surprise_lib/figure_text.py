@@ -6,7 +6,11 @@ text fields in its PNG: ``Title`` (the figure's title, else its panels'
 titles) and ``Description`` (each panel's title, axes, curves and colour
 scale, in words). The book turns the first into the figure's numbered caption
 and the second into the image's alt text (``book/_ext/figure_captions.py``),
-so the words always match what was drawn.
+so the words always match what was drawn. A third field, ``Smallest text``,
+gives the size in points of the smallest text drawn and the resolution the
+PNG was drawn at (``"7.5 pt at 90 dpi"``): with the width a page shows the
+image at, that says how large its smallest text appears to a reader
+(:func:`smallest_text`).
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import unicodedata
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-__all__ = ["describe", "install", "png"]
+__all__ = ["describe", "install", "png", "smallest_text"]
 
 
 def _letter(name: str) -> str:
@@ -84,12 +88,29 @@ def describe(fig: Figure) -> tuple[str, str]:
     return title, plain(description.rstrip(". ") + ".")
 
 
+def smallest_text(fig: Figure) -> float | None:
+    """The size in points of the smallest non-empty visible text of ``fig``
+    (titles, labels, tick labels, legends, annotations); None if it has none."""
+    from matplotlib.text import Text
+
+    sizes = [
+        t.get_fontsize()
+        for t in fig.findobj(Text)
+        if t.get_visible() and t.get_text().strip() and t.figure is not None
+    ]
+    return min(sizes) if sizes else None
+
+
 def png(fig: Figure) -> bytes | None:
     """``fig`` as the PNG a notebook shows (as IPython's inline backend draws
     it), with its title and description; None for an empty figure."""
     if not fig.axes and not fig.lines:
         return None
     title, description = describe(fig)
+    metadata = {"Title": title, "Description": description}
+    smallest = smallest_text(fig)
+    if smallest is not None:
+        metadata["Smallest text"] = f"{smallest:g} pt at {fig.dpi:g} dpi"
     buffer = io.BytesIO()
     fig.canvas.print_figure(
         buffer,
@@ -98,7 +119,7 @@ def png(fig: Figure) -> bytes | None:
         edgecolor=fig.get_edgecolor(),
         dpi=fig.dpi,
         bbox_inches="tight",
-        metadata={"Title": title, "Description": description},
+        metadata=metadata,
     )
     return buffer.getvalue()
 

@@ -235,4 +235,8 @@ def test_figures_carry_their_title_and_description() -> None:
     assert "Panel 2:" in description and "heat map" in description
     text = Image.open(io.BytesIO(figure_text.png(fig))).text
     assert text["Title"] == title and text["Description"] == description
-    plt.close(fig)
+    left.tick_params(labelsize=6.5)  # the smallest text drawn: the left tick labels
+    text = Image.open(io.BytesIO(figure_text.png(fig))).text
+    assert text["Smallest text"] == f"6.5 pt at {fig.dpi:g} dpi"
+    assert figure_text.smallest_text(plt.figure()) is None
+    plt.close("all")
