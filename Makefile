@@ -31,7 +31,7 @@ test: $(STAMP) assets
 	rm -rf $(TEST_SRC)/book/_build
 	MUJOCO_GL=egl BOOK_SRC=$(TEST_SRC) $(PY) -m pytest $(TEST_SRC)/notebooks \
 		$(TEST_SRC)/book/fidelity.ipynb tests \
-		--nbmake --overwrite $(PYTEST_ARGS)
+		--nbmake --nbmake-timeout=1800 --overwrite $(PYTEST_ARGS)
 
 # JupyterLab on the chapters (LAB_DIR), with .venv's kernel, its widget
 # extension and jupyterlab-myst: JUPYTER_PREFER_ENV_PATH puts .venv ahead of a

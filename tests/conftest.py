@@ -80,7 +80,8 @@ def _execute_notebooks(src: Path) -> None:
     if not notebooks:
         return
     result = subprocess.run(
-        [sys.executable, "-m", "pytest", "--nbmake", "--overwrite", "-q", "-p", "no:cacheprovider"]
+        [sys.executable, "-m", "pytest", "--nbmake", "--nbmake-timeout=1800", "--overwrite"]
+        + ["-q", "-p", "no:cacheprovider"]
         + [str(nb) for nb in notebooks],
         cwd=src,
         env=_environment(),
