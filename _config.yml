@@ -37,7 +37,9 @@ execute:
   # `make book` runs every chapter afresh. The test run builds a copy whose
   # notebooks nbmake has already executed, with this set to 'off'.
   execute_notebooks: force
-  timeout: 600
+  # A slow machine must not fail a chapter: a cell may take up to half an
+  # hour (the longest takes about a minute on one core of a 2-core server).
+  timeout: 1800
   allow_errors: false
   stderr_output: show
 
@@ -57,6 +59,9 @@ html:
   use_edit_page_button: false
   use_repository_button: false
   use_issues_button: false
+  # Each page's download button offers its notebook with the build's outputs
+  # (book/_ext/notebook_downloads.py) and the page printed to PDF.
+  use_download_button: true
   use_multitoc_numbering: true
   home_page_in_navbar: true
   extra_footer: |
@@ -87,6 +92,14 @@ sphinx:
     # The chapters cite with links to an entry of the bibliography (#cite-<key>),
     # which read the same in JupyterLab, where {cite} roles cannot be resolved.
     citation_links: book/_ext
+    # Pages stay light: the theme's fontawesome.js (1.5 MB; the icons are drawn
+    # by the web font its stylesheet already loads) is left out of every page,
+    # and the animations that the chapters embed as data URIs become files in
+    # _images/ that load lazily.
+    no_fontawesome_js: book/_ext
+    media_files: book/_ext
+    # The download button's .ipynb is the notebook with the build's outputs.
+    notebook_downloads: book/_ext
   config:
     # Static files (including the vendored JavaScript) live in book/_static.
     html_static_path:

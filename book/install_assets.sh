@@ -51,14 +51,18 @@ cp "$modules/requirejs/require.js" "$modules/requirejs/README.md" "$tmp/requirej
 
 # The widgets HTML manager. embed-amd.js bundles @jupyter-widgets/base, controls
 # and output, so the standard widgets render without loading anything else. Its
-# CSS finds the Font Awesome files beside it through RequireJS's base folder
-# (_static/vendor/, set by _static/widgets-offline.js) as
-# @jupyter-widgets/html-manager/dist/, hence the npm layout here.
+# CSS (Font Awesome 5, whose .fas rule also restyles the theme's buttons on a
+# widget page) finds the font files beside the URL of the AMD module that
+# carries it, under RequireJS's base folder (_static/vendor/, set by
+# _static/widgets-offline.js): @jupyter-widgets/ for the modules
+# @jupyter-widgets/base, controls and html-manager, and
+# @jupyter-widgets/html-manager/dist/ for .../dist/libembed-amd; hence the npm
+# layout here, and the fonts in both folders.
 hm="$modules/@jupyter-widgets/html-manager"
 cp "$hm/dist/embed-amd.js" "$hm/dist/embed.js.LICENSE.txt" "$hm_dest/"
 find "$hm/dist" -maxdepth 1 -type f \
     \( -name '*.woff2' -o -name '*.woff' -o -name '*.ttf' -o -name '*.eot' -o -name '*.svg' \) \
-    -exec cp {} "$hm_dest/" \;
+    -exec cp {} "$hm_dest/" \; -exec cp {} "$tmp/@jupyter-widgets/" \;
 
 # Record what was installed, for the curious reader of the built site.
 for pkg in mathjax requirejs @jupyter-widgets/html-manager; do
