@@ -23,7 +23,14 @@ import pandas as pd
 
 from surprise_lib import seeding, sequential
 from surprise_lib.paper_claims import CLAIMS, MARGINS, Claim, Margin
-from surprise_lib.report import FIGURES, code_versions, describe, titled, verdict_table
+from surprise_lib.report import (
+    FIGURES,
+    code_versions,
+    describe,
+    titled,
+    verdict_table,
+    verdict_tables,
+)
 from surprise_lib.sequential import Plan
 from surprise_lib.stats import (
     VERDICTS,
@@ -55,6 +62,7 @@ __all__ = [
     "success_rate",
     "titled",
     "verdict_table",
+    "verdict_tables",
     "wilson_interval",
 ]
 

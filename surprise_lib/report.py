@@ -22,6 +22,7 @@ __all__ = [
     "plan_commits",
     "titled",
     "verdict_table",
+    "verdict_tables",
 ]
 
 
@@ -93,6 +94,39 @@ def verdict_table(rows: pd.DataFrame) -> pd.DataFrame:
     }).set_index(["claim", "task", "who"])  # fmt: skip
 
 
+#: The two tables a chapter shows :func:`verdict_table` in, by their columns:
+#: side by side, all of them are wider than the text column.
+VERDICT_PARTS = {
+    "seeds, means and difference": [
+        "plan stage (level)", "seeds", "a", "b", "difference [CI at the level]",
+    ],
+    "tests and verdict": ["test", "p (Welch)", "p (TOST)", "verdict"],
+}  # fmt: skip
+
+
+def verdict_tables(rows: pd.DataFrame, title: str) -> list[Styler]:
+    """:func:`verdict_table` of ``rows`` as a chapter shows it, in two tables
+    (:data:`VERDICT_PARTS`) that each fit the text column, titled ``title`` and
+    what the table holds. Both name a row by its claim, task, agent and arms;
+    whichever of these all rows share moves from the index to the title (a
+    single row keeps its arms)."""
+    table = verdict_table(rows).set_index("a vs b", append=True)
+    names = list(table.index.names)
+    shared = [name for name in names if table.index.unique(name).size == 1][: len(names) - 1]
+    if shared:
+        title = f"{title} ({', '.join(str(table.index.unique(n)[0]) for n in shared)})"
+        table = table.droplevel(shared)
+    # A mean ± sd wraps after its ±, if at all.
+    table = table.assign(**{c: table[c].str.replace(" ± ", "\u00a0± ") for c in ("a", "b")})
+    shown = []
+    for part, columns in VERDICT_PARTS.items():
+        styler = titled(table[columns], f"{title}: {part}")
+        if "seeds" in columns:  # "10 / 10" on one line
+            styler = styler.set_properties(subset=["seeds"], **{"white-space": "nowrap"})
+        shown.append(styler)
+    return shown
+
+
 def _shown(x: object, digits: int) -> str:
     """A number as a table shows it: whole numbers without decimals, others to
     ``digits`` significant digits (large ones to the unit); anything else as is."""
@@ -161,8 +195,8 @@ def code_versions(results_dir: str | Path, *, per: str = "experiment") -> pd.Dat
     One row per figure and experiment (``per="experiment"``) or per figure
     (``per="figure"``): ``runs``, ``commits`` (distinct git commits),
     ``fingerprints`` (distinct fingerprints of the library's source), ``cpus``
-    (distinct CPU models), and each commit (12 characters) with its number of
-    runs, in the order of the runs' start.
+    (distinct CPU models), and each commit (git's short form, 7 characters)
+    with its number of runs, in the order of the runs' start.
     """
     from surprise_lib import checks
 
@@ -179,7 +213,7 @@ def code_versions(results_dir: str | Path, *, per: str = "experiment") -> pd.Dat
     rows = []
     for figure, experiment, variant, runs in groups:
         runs = runs.sort_values("started")
-        counts = runs.git_commit.str[:12].value_counts(sort=False)
+        counts = runs.git_commit.str[:7].value_counts(sort=False)
         rows.append({
             "figure": figure, "experiment": experiment, "variant": variant,
             "runs": len(runs), "commits": runs.git_commit.nunique(),

@@ -129,6 +129,30 @@ def cpu_check(
     return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
 
+def version_table(check: pd.DataFrame) -> pd.DataFrame:
+    """A :func:`version_check` (or :func:`batching_check`, :func:`cpu_check`)
+    as a page shows it, narrow enough for the text column: per experiment,
+    method and agent, the seeds of (a) and (b), the mean ± standard deviation
+    of each, the two p-values, and ``same`` (the difference of the means is
+    left to the reader: with it the table is wider than the column)."""
+
+    def spread(mean: float, sd: float) -> str:
+        return f"{mean:.1f}\u00a0± {sd:.1f}"  # wrapped, if at all, after the ±
+
+    def p(x: float) -> str:
+        return "< 0.001" if x < 0.001 else f"{x:.3f}"
+
+    rows = [{
+        "experiment": r.experiment, "method": r.method, "who": r.who,
+        "seeds (a / b)": f"{r.n_a}\u00a0/\u00a0{r.n_b}",
+        "a": spread(r.mean_a, r.sd_a), "b": spread(r.mean_b, r.sd_b),
+        "p (Welch)": p(r.p_welch), "p (KS)": p(r.p_ks), "same": r.same,
+    } for r in check.itertuples()]  # fmt: skip
+    columns = ["seeds (a / b)", "a", "b", "p (Welch)", "p (KS)", "same"]
+    index = ["experiment", "method", "who"]
+    return pd.DataFrame(rows, columns=index + columns).set_index(index)
+
+
 def version_figure(
     table: pd.DataFrame,
     experiments: tuple[str, ...],

@@ -3,15 +3,21 @@
 ``OVERFLOW_JS`` runs in the page (after every folded block is opened) and
 returns one line per problem:
 
-- a display equation or a table whose content reaches past the text column
-  without a scrolling box (``overflow-x: auto`` or ``scroll``) between them, or
-  that a box with ``overflow-x: hidden`` cuts off;
+- a display equation (MathJax's ``mjx-container[display="true"]``, or a
+  ``div.math``) or a table whose content is wider than the box it is shown in:
+  wider than the element itself where that scrolls or clips (``overflow-x``
+  other than ``visible``), wider than a scrolling or clipping box around it
+  (the theme's ``pst-scrollable-table-container``, a cell's output area), or
+  reaching past the text column (past ``main`` in a cell tagged
+  ``full-width``). A scrollbar is no way out: at 1280 px nobody should have to
+  scroll sideways to read an equation or a table, so a long equation breaks
+  over lines and a wide table is laid out anew;
 - a line of code (a cell's input or a code block, not an output) wider than
-  its code box, which would make the reader scroll sideways to read it.
+  its code box, which would make the reader scroll sideways to read it, and a
+  code box that does not fit the column.
 
-A scrolling box itself must fit the column. Positions are the rendered boxes
-(``getBoundingClientRect``) and content widths (``scrollWidth``), so what is
-measured is what is drawn.
+Positions are the rendered boxes (``getBoundingClientRect``, ``clientWidth``)
+and content widths (``scrollWidth``), so what is measured is what is drawn.
 """
 
 from __future__ import annotations
@@ -24,35 +30,35 @@ OVERFLOW_JS = """
     .getBoundingClientRect().right;
   const name = el => {
     const text = (el.innerText || el.textContent || "").trim().replace(/\\s+/g, " ");
-    return `${el.tagName.toLowerCase()} "${text.slice(0, 60)}"`;
+    // By characters, not UTF-16 units: a cut surrogate pair cannot be printed.
+    return `${el.tagName.toLowerCase()} "${Array.from(text).slice(0, 60).join("")}"`;
   };
   const overflowX = el => getComputedStyle(el).overflowX;
-  const scrolls = el => ["auto", "scroll"].includes(overflowX(el));
   const shown = el => el.getClientRects().length > 0;
+  // The right edge of what a box shows of its content (inside its border and scrollbar).
+  const inner = el => el.getBoundingClientRect().left + el.clientLeft + el.clientWidth;
   const problems = [];
-  // Where the content of `el` ends on the right, and whether something cuts it off.
+  // Why the content of `el` is not all in view at once, or null when it is. A
+  // box that scrolls or clips is measured by its content (scrollWidth), so a
+  // scrollbar is no way out: what is wider than its box fails.
   const fit = el => {
     const box = el.getBoundingClientRect();
-    let right = scrolls(el) ? box.right : box.left + Math.max(box.width, el.scrollWidth);
+    if (overflowX(el) !== "visible" && el.scrollWidth > el.clientWidth + 1)
+      return `is ${el.scrollWidth - el.clientWidth} px wider than its box`
+        + ` (${el.clientWidth} px, overflow-x ${overflowX(el)})`;
+    const right = box.left + Math.max(box.width, el.scrollWidth);
     for (let node = el.parentElement; node && node !== column; node = node.parentElement) {
       const how = overflowX(node);
       if (how === "visible") continue;
-      const outer = node.getBoundingClientRect();
-      if ((how === "hidden" || how === "clip") && right > outer.right + 1)
-        return `is cut off by ${name(node)} (${Math.round(right - outer.right)} px)`;
-      right = outer.right;  // a scrolling box shows its content within itself
+      if (right > inner(node) + 1)
+        return `is ${Math.round(right - inner(node))} px wider than ${name(node)}`
+          + ` (overflow-x ${how})`;
     }
     const edge = edgeOf(el);
-    return right > edge + 1
-      ? `reaches ${Math.round(right - edge)} px past the text column without a scrollbar`
-      : null;
+    return right > edge + 1 ? `reaches ${Math.round(right - edge)} px past the text column` : null;
   };
-  const wide = [
-    ...document.querySelectorAll('main mjx-container[display="true"]'),
-    ...document.querySelectorAll("main div.math"),
-    ...document.querySelectorAll("main table"),
-  ];
-  for (const el of wide.filter(shown)) {
+  const wide = 'main :is(mjx-container[display="true"], div.math, table)';
+  for (const el of [...document.querySelectorAll(wide)].filter(shown)) {
     const problem = fit(el);
     if (problem) problems.push(`${name(el)} ${problem}`);
   }
@@ -61,8 +67,10 @@ OVERFLOW_JS = """
   for (const pre of [...document.querySelectorAll(code)].filter(shown)) {
     const excess = pre.scrollWidth - pre.clientWidth;
     if (excess > 1) problems.push(`code ${name(pre)} is ${excess} px wider than its box`);
-    const problem = fit(pre);
-    if (problem) problems.push(`code box ${name(pre)} ${problem}`);
+    else {
+      const problem = fit(pre);
+      if (problem) problems.push(`code box ${name(pre)} ${problem}`);
+    }
   }
   return problems;
 }

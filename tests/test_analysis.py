@@ -254,6 +254,36 @@ def test_verdict_table_and_describe_show_the_claims_rows():
     )
 
 
+def test_verdict_tables_split_the_columns_and_name_what_the_rows_share():
+    """A chapter shows the claims' rows in two tables that together hold every
+    column of :func:`verdict_table`; what all rows share moves to the title."""
+    from surprise_lib.report import VERDICT_PARTS
+
+    noise = np.random.default_rng(3).normal(0, 1, 6)
+    table = pd.concat([
+        _runs("mountaincar-power", "ours", 50 + noise, "teacher_return"),
+        _runs("mountaincar-power", "surprise", 51 + noise[::-1], "teacher_return"),
+        _runs("mountaincar-power", "ours", 0.9 + 0.01 * noise, "teacher_mean_abs_action"),
+        _runs("mountaincar-power", "surprise", 0.5 + 0.01 * noise, "teacher_mean_abs_action"),
+    ])  # fmt: skip
+    rows = analysis.claims("unused", claim="C3", table=table)
+    one = analysis.verdict_tables(rows, "C3")
+    assert [t.caption for t in one] == [
+        f"C3 (C3 larger forces, mountaincar-power, teacher): {part}" for part in VERDICT_PARTS
+    ]
+    assert all(t.data.index.names == ["a vs b"] for t in one)  # a single row keeps its arms
+    shown = [c for t in one for c in t.data.columns]
+    assert sorted(shown) == sorted(set(analysis.verdict_table(rows).columns) - {"a vs b"})
+    assert one[0].data.iloc[0]["seeds"] == "6 / 6" and "nowrap" in one[0].to_html()
+    # Two claims on one task and agent: the claims stay in the index.
+    alike = analysis.claims("unused", claim="C2 Teachers alike", table=table)
+    rows = pd.concat([alike[alike.task == "mountaincar-power"], rows])
+    two = analysis.verdict_tables(rows, "Both")
+    shared = "mountaincar-power, teacher, ours vs surprise"
+    assert two[1].caption == f"Both ({shared}): tests and verdict"
+    assert two[1].data.index.names == ["claim"] and len(two[1].data) == 2
+
+
 def test_claims_follow_a_plan_at_its_last_complete_stage() -> None:
     """A comparison a plan follows is judged on its last complete stage's seeds at
     that look's level: a difference a fixed 5 % test calls significant is not yet

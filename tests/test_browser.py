@@ -143,8 +143,9 @@ def test_every_page_loads_cleanly(open_page, toc_files: list[str]) -> None:
 
 
 def test_nothing_is_wider_than_the_page(open_page, toc_files: list[str]) -> None:
-    """On every page, equations and tables that do not fit the text column
-    scroll inside it, and every line of code fits its code box."""
+    """On every page, every display equation and table fits the box it is
+    shown in and the text column, with no sideways scrolling, and every line
+    of code fits its code box."""
     opener, traffic = open_page
     problems = []
     for page_name in toc_files:

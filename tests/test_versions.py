@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from surprise_lib.versions import batching_check, cpu_check, version_check, version_figure
+from surprise_lib.versions import (
+    batching_check,
+    cpu_check,
+    version_check,
+    version_figure,
+    version_table,
+)
 
 
 def fake_runs(shift: float) -> pd.DataFrame:
@@ -31,6 +37,17 @@ def test_same_distributions_are_indistinguishable_and_shifted_ones_are_not():
     assert not shifted.same.any()
     assert shifted.difference.iloc[0] < -20
     assert version_check(fake_runs(0.0), ("mountaincar",)).empty
+
+
+def test_version_table_shows_a_check_in_few_columns():
+    shown = version_table(version_check(fake_runs(30.0), ("cartpole-xlimit",)))
+    assert shown.index.names == ["experiment", "method", "who"]
+    columns = ["seeds (a / b)", "a", "b", "p (Welch)", "p (KS)", "same"]
+    assert list(shown.columns) == columns
+    row = shown.loc[("cartpole-xlimit", "ours", "Teacher")]
+    assert row["seeds (a / b)"] == "10\u00a0/\u00a010" and "\u00a0± " in row["a"]
+    assert row["a"].startswith("100.4") and row["p (Welch)"] == "< 0.001" and not row["same"]
+    assert version_table(version_check(fake_runs(0.0), ("mountaincar",))).empty
 
 
 def test_the_figure_has_a_panel_per_agent():
