@@ -125,8 +125,14 @@ def _stylesheet_files(css: Path, site: Path, seen: set[Path]) -> None:
     for face in CSS_FONT_FACE.findall(text):
         sources = [u for u in CSS_URL.findall(face) if not u.startswith("data:")]
         refs += sources[:1]
+    _add_files(css, refs, site, seen)
+
+
+def _add_files(base: Path, refs: list[str], site: Path, seen: set[Path]) -> None:
+    """Add the local files ``refs`` (relative to ``base``) name, and what their
+    stylesheets load in turn."""
     for ref in refs:
-        target = _local_file(css, ref, site)
+        target = _local_file(base, ref, site)
         if target is not None and target not in seen:
             seen.add(target)
             if target.suffix == ".css":
@@ -152,12 +158,7 @@ def fetched_files(page: Path, site: Path, doc: BeautifulSoup | None = None) -> s
         if LINK_RELS & set(link.get("rel", [])):
             refs.append(link["href"])
     seen: set[Path] = set()
-    for ref in refs:
-        target = _local_file(page, ref, site)
-        if target is not None and target not in seen:
-            seen.add(target)
-            if target.suffix == ".css":
-                _stylesheet_files(target, site, seen)
+    _add_files(page, refs, site, seen)
     return seen
 
 
