@@ -18,7 +18,6 @@ from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
 __all__ = [
     "BATCH_SHARE",
     "MEASURED_STEPS_PER_SECOND",
-    "batch_seconds",
     "measured_batch_shares",
     "REFERENCE_CPU",
     "estimate_seconds",
@@ -159,10 +158,3 @@ def measured_batch_shares(
         for key, rates in sorted(batched.items())
         if key in alone
     }
-
-
-def batch_seconds(config: TeachingConfig, members: int) -> float:
-    """Estimated single-core wall time of ``members`` runs like ``config`` trained
-    as one batch (:func:`surprise_lib.teaching.run_batch`)."""
-    share = BATCH_SHARE[max(k for k in BATCH_SHARE if k <= max(members, 1))]
-    return estimate_seconds(config) * members * share

@@ -41,12 +41,11 @@ from surprise_lib.training import train
 
 __all__ = ["LIVE_MAX_STEPS", "grid_explorer", "live_config", "live_control", "live_run"]
 
-#: The longest run (estimated single-core seconds) the live control starts.
 #: The most Teacher environment steps a live run may take, over all its seeds
 #: (epochs x batch_size x seeds): 40 MountainCar epochs of 1000 steps for each
-#: of three seeds, or 6 HalfCheetah epochs of 5000 steps for five. It bounds
+#: of three seeds, or 24 HalfCheetah epochs of 5000 steps for one. It bounds
 #: the run's size rather than its time, so a request allowed on one machine is
-#: allowed on every other; on a slow laptop such a run takes a few minutes.
+#: allowed on every other.
 LIVE_MAX_STEPS = 120_000
 
 
