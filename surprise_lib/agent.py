@@ -40,6 +40,8 @@ class LearnerSettings(Settings):
     """discount factor; 0.99"""
     gae_lambda: float = setting(0.98, checks.unit_interval)
     """GAE lambda; 0.98 (typical 0.9-1)"""
+    center_advantages: bool = True
+    """standardise the advantages (mean 0, sd 1) before each update: garage's center_adv"""
     trpo: TRPOSettings = setting(TRPOSettings)
     """the TRPO step (used when the algorithm is trpo)"""
     ppo: PPOSettings = setting(PPOSettings)
@@ -115,7 +117,9 @@ class PolicyLearner:
         """
         advantages, returns = self.advantages(batch, rewards)
         obs, act = batch.flat("obs"), batch.flat("act")
-        adv = centre(advantages.reshape(-1))
+        adv = advantages.reshape(-1)
+        if self.settings.center_advantages:
+            adv = centre(adv)
         stats: dict[str, float] = {}
         if self.algorithm == "trpo":
             step = trpo_step(self.policy, obs, act, adv, self.settings.trpo)

@@ -218,7 +218,9 @@ class BatchLoop:
         def member_major(x: torch.Tensor) -> torch.Tensor:
             return x.reshape(t, m_count, n).transpose(0, 1).reshape(m_count, t * n)
 
-        adv = centre(member_major(advantages))
+        adv = member_major(advantages)
+        if s.center_advantages:
+            adv = centre(adv)
         generators = [m.learner_generator for m in self.members]
         if self.settings.method == "ppo":
             ppo_steps(self.teacher, self.policy_optimizer, obs, act, adv, s.ppo, generators)

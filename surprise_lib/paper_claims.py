@@ -70,6 +70,7 @@ class Claim:
 SECTIONS = {
     "C1 pair = surprise": "the-teacher-student-pair-against-surprise-maximisation",
     "C1 baselines fail": "learners-without-a-drive-to-explore",
+    "C1 baselines fail (authors' baseline settings)": "learners-without-a-drive-to-explore",
     "C2 Students alike": "testing-c2",
     "C2 Student gains": "testing-c2",
     "C2 Teachers alike": "testing-c2",
@@ -111,6 +112,18 @@ def _c1() -> list[Claim]:
                 "08_identical_agents", "Fig. 1",
                 "the same on VIME's sparser HalfCheetah reward (share of seeds that find it)",
             ))  # fmt: skip
+    # The baselines as the authors' baselines.py trains them (the plans
+    # authors-baselines-*.toml say which settings, and where they come from).
+    authors = {"cartpole": ("trpo", "ppo"), "mountaincar": ("trpo",)}
+    for task, baselines in authors.items():
+        for ours in ("ours", "surprise"):
+            for baseline in baselines:
+                rows.append(Claim(
+                    "C1 baselines fail (authors' baseline settings)", task, "teacher", ours,
+                    f"{baseline}/authors", "teacher_return", 1, MARGINS[task],
+                    "08_identical_agents", "Fig. 1",
+                    "TRPO and PPO earn low returns when trained as the authors' baselines",
+                ))  # fmt: skip
     return rows
 
 

@@ -49,12 +49,19 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Variant:
-    """A named set of setting changes (dotted names, e.g. ``"teacher.trpo.max_kl"``)."""
+    """A named set of setting changes (dotted names, e.g. ``"teacher.trpo.max_kl"``).
+
+    ``methods`` limits the variant to those methods (empty: every method of the
+    sweep), so that one label can carry different changes for each method.
+    """
 
     label: str = "default"
     changes: dict[str, Any] = field(default_factory=dict)
+    methods: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        for method in self.methods:
+            checks.one_of(f"variant {self.label!r}: method", method, METHODS)
         if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._=,+-]{0,99}", self.label):
             raise ValueError(
                 f"variant label must be 1-100 letters, digits or ._=,+- (a folder name), "
@@ -120,6 +127,8 @@ class Sweep:
         for experiment in self.experiments:
             for method in self.methods:
                 for variant in self.variants_by_experiment.get(experiment, self.variants):
+                    if variant.methods and method not in variant.methods:
+                        continue
                     run_seeds = seeds or self.seeds_by_experiment.get(experiment, self.seeds)
                     for seed in run_seeds:
                         changes = {**self.base, **variant.changes}
@@ -362,7 +371,21 @@ def _variants(entries: Any, where: str) -> tuple[Variant, ...]:
         raise ValueError(f"{where} must be a list of tables of label and changes")
     variants = []
     for i, v in enumerate(entries):
-        if not isinstance(v, dict) or set(v) - {"label", "changes"}:
-            raise ValueError(f"{where}[{i}] must be a table of label and changes")
-        variants.append(Variant(v.get("label", "default"), flatten(v.get("changes", {}))))
+        if not isinstance(v, dict) or set(v) - {"label", "changes", "methods"}:
+            raise ValueError(f"{where}[{i}] must be a table of label, changes and methods")
+        methods = v.get("methods", [])
+        if not isinstance(methods, list):
+            raise ValueError(f"{where}[{i}].methods must be a list of methods; got {methods!r}")
+        variants.append(
+            Variant(v.get("label", "default"), flatten(v.get("changes", {})), tuple(methods))
+        )
+    for i, v in enumerate(variants):
+        for w in variants[:i]:
+            if v.label == w.label and (
+                not v.methods or not w.methods or set(v.methods) & set(w.methods)
+            ):
+                raise ValueError(
+                    f"{where}: label {v.label!r} is given twice for the same method; "
+                    "one label may repeat only with disjoint methods"
+                )
     return tuple(variants)

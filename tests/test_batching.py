@@ -9,6 +9,7 @@ import torch
 
 from surprise_lib.batching import BatchLoop, check_batchable, run_batch
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy
+from surprise_lib.settings import nest
 from surprise_lib.stacked import StackedPolicy, flat_grad, tanh
 from surprise_lib.stacked_updates import conjugate_gradients, fisher_product
 from surprise_lib.teaching import COLUMNS, TeachingConfig, run
@@ -57,6 +58,25 @@ def test_baselines_batch_too(method):
     batch = run_batch([small("mountaincar", method=method, seed=s) for s in (4, 7)], progress=False)
     pd.testing.assert_frame_equal(without_wall_time(alone), without_wall_time(batch[0]))
     assert batch[0]["student_return"].isna().all()
+
+
+@pytest.mark.parametrize("method", ["trpo", "ppo"])
+def test_uncentred_advantages_train_alike_alone_and_batched(method):
+    # garage's center_adv=False (the authors' TRPO baselines): both paths skip it.
+    def config(seed: int, centre: bool) -> TeachingConfig:
+        data = {**SMALL, "experiment": "mountaincar", "method": method, "seed": seed}
+        return TeachingConfig.from_dict(nest({**data, "teacher.center_advantages": centre}))
+
+    alone = run_batch([config(4, False)], progress=False)[0]
+    batch = run_batch([config(4, False), config(7, False)], progress=False)
+    pd.testing.assert_frame_equal(without_wall_time(alone), without_wall_time(batch[0]))
+    centred = run_batch([config(4, True)], progress=False)[0]
+    # The first epoch is sampled before any update; later ones follow the update.
+    column = "teacher_mean_abs_action"
+    assert alone[column].iloc[0] == centred[column].iloc[0]
+    assert (alone[column].iloc[1:] != centred[column].iloc[1:]).all()
+    single = run(config(4, False), progress=False)
+    assert (single[column].iloc[1:] != run(config(4, True), progress=False)[column].iloc[1:]).all()
 
 
 def test_the_first_batch_is_the_single_runs_first_batch():

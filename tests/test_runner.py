@@ -544,6 +544,50 @@ def test_named_sweeps_expand_and_share_folders() -> None:
         Sweep("bad", ("moutaincar",), ("ours",)).runs()
 
 
+def test_the_authors_baseline_plans_train_each_method_their_way() -> None:
+    cartpole = load_sweep("plans/authors-baselines-cartpole.toml").runs()
+    assert {(s.config.method, s.variant) for s in cartpole} == {
+        ("trpo", "authors"),
+        ("ppo", "authors"),
+    }
+    assert len(cartpole) == 40
+    for spec in cartpole:
+        t = spec.config.teacher
+        assert (spec.config.epochs, t.gamma) == (500, 0.95)
+        assert t.center_advantages == (spec.config.method == "ppo")
+    mountaincar = load_sweep("plans/authors-baselines-mountaincar.toml").runs()
+    assert len(mountaincar) == 20
+    assert all(
+        not s.config.teacher.center_advantages and s.config.teacher.gamma == 0.99
+        for s in mountaincar
+    )
+
+
+def test_a_variant_limited_to_methods_and_its_bad_forms() -> None:
+    data = {
+        "name": "v",
+        "experiments": ["cartpole"],
+        "methods": ["trpo", "ppo"],
+        "seeds": [0],
+        "variants": [
+            {"label": "x", "methods": ["trpo"], "changes": {"teacher.gamma": 0.9}},
+            {"label": "x", "methods": ["ppo"], "changes": {"teacher.gamma": 0.8}},
+        ],
+    }
+    runs = sweep_from_dict(data).runs()
+    assert {(s.config.method, s.config.teacher.gamma) for s in runs} == {
+        ("trpo", 0.9),
+        ("ppo", 0.8),
+    }
+    same = {**data, "variants": [{"label": "x"}, {"label": "x", "methods": ["ppo"]}]}
+    with pytest.raises(ValueError, match="label 'x' is given twice"):
+        sweep_from_dict(same)
+    with pytest.raises(ValueError, match="method"):
+        sweep_from_dict({**data, "variants": [{"label": "x", "methods": ["trop"]}]})
+    with pytest.raises(ValueError, match="methods must be a list"):
+        sweep_from_dict({**data, "variants": [{"label": "x", "methods": "trpo"}]})
+
+
 def test_cost_estimate_follows_the_measured_speeds() -> None:
     """A run's estimate is its Teacher steps over the speed measured for its task,
     method and loops; a configuration with no measurement of its own (some loops

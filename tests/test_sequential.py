@@ -181,7 +181,9 @@ def test_committed_plans_load_and_stage_their_seeds() -> None:
         plan = sweep.plan
         assert plan is not None and plan.registered
         assert sweep.seeds == tuple(range(plan.max_seeds))
-        assert stage_seeds(plan, 2) == tuple(range(min(2 * plan.stage_size, plan.max_seeds)))
+        if len(plan.stages) > 1:
+            want = tuple(range(min(2 * plan.stage_size, plan.max_seeds)))
+            assert stage_seeds(plan, 2) == want
         sweep.runs(stage_seeds(plan, 1))  # every configuration is valid
 
 
