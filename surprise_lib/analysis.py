@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from surprise_lib import seeding, sequential
+from surprise_lib import checks, seeding, sequential
 from surprise_lib.paper_claims import CLAIMS, MARGINS, Claim, Margin
 from surprise_lib.report import (
     FIGURES,
@@ -33,6 +33,7 @@ from surprise_lib.report import (
 )
 from surprise_lib.sequential import Plan
 from surprise_lib.stats import (
+    RULES,
     VERDICTS,
     Comparison,
     compare,
@@ -194,6 +195,7 @@ def claims(
     power: float = 0.8,
     table: pd.DataFrame | None = None,
     plans: Iterable[Plan] | str | Path | None = None,
+    rule: str = "amended",
 ) -> pd.DataFrame:
     r"""The verdict table: one row per comparison of :data:`CLAIMS`, judged
     over the runs in ``results_dir``.
@@ -205,6 +207,10 @@ def claims(
     but at ``alpha``. Columns ``stage`` ("2 of 5"; empty without a plan),
     ``level`` and ``registered`` (a plan test follows the row) say which.
     Without ``plans`` every row is judged at ``alpha`` on every seed.
+    ``rule`` reads the plans under their amended rule (the default, the
+    primary reading) or the rule each was first registered under
+    (``"registered"``; :data:`surprise_lib.stats.RULES`): it decides where
+    each plan stops and the verdicts of the rows a plan test follows.
 
     Each arm gives one number per seed, the mean of the claim's statistic over
     the run's last ``last`` epochs (:func:`per_seed`). Columns: ``claim``
@@ -240,7 +246,8 @@ def claims(
         table = results.load(results_dir)
     plans = _plans(plans)
     followed = {_plan_key(p.experiment, t): p for p in plans for t in p.tests}
-    rows = [_claim_row(c, table, last, alpha, power, followed, plans) for c in chosen]
+    checks.one_of("rule", rule, RULES)
+    rows = [_claim_row(c, table, last, alpha, power, followed, plans, rule) for c in chosen]
     return pd.DataFrame(rows)[list(_ORDER)]
 
 
@@ -258,7 +265,7 @@ def _plans(plans: Iterable[Plan] | str | Path | None) -> tuple[Plan, ...]:
 
 
 def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: float,
-               followed: dict, plans: tuple[Plan, ...]) -> dict:  # fmt: skip
+               followed: dict, plans: tuple[Plan, ...], rule: str = "amended") -> dict:  # fmt: skip
     """One row of :func:`claims`: claim ``c`` judged over ``table``.
 
     A comparison no plan test follows, with an arm that a plan runs, reads
@@ -270,7 +277,7 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
     plan = followed.get((c.task, c.arm("a"), c.arm("b"), c.statistic))
     source, ran = (plan, (True, True)) if plan is not None else _running_plan(plans, c)
     if source is not None:
-        k, n = sequential.stopping_stage(source, table)
+        k, n = sequential.stopping_stage(source, table, rule)
         if k:  # before the first look, the seeds there are shown, not judged
             a, b = (v[v.index < n] if r else v for v, r in zip((a, b), ran, strict=True))
         stage = f"{k} of {len(source.stages)}"
@@ -279,6 +286,11 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
     m = c.margin.value
     row = {"claim": c.claim, "task": c.task, "who": c.who, "arm_a": c.arm_a,
            "arm_b": c.arm_b, **_judge(c, x, y, level, power)}  # fmt: skip
+    if plan is not None and k and "p_welch" in row and not math.isnan(row["p_welch"]):
+        # A plan test is decided by its plan's rule (the same as _judge's unless
+        # the first registered rule is asked for).
+        row["verdict"] = decide(c.direction, row["difference"], row["p_welch"], row["p_tost"],
+                                level, plan.rule(rule))  # fmt: skip
     if source is not None and not k:
         row["verdict"] = "inconclusive"  # the plan's first look is still to come
     row.update(stage=stage, level=level, registered=plan is not None)

@@ -46,9 +46,10 @@ from scipy.optimize import brentq
 from scipy.stats import norm
 
 from surprise_lib import checks
-from surprise_lib.stats import decide, per_seed, tost, welch
+from surprise_lib.stats import RULES, decide, per_seed, tost, welch
 
 __all__ = [
+    "FIRST_RULE_PLANS",
     "Plan",
     "PlanTest",
     "Standing",
@@ -64,6 +65,18 @@ __all__ = [
 ]
 
 KINDS = ("difference", "equivalence")
+
+#: The plans registered (commit 5edce70) before the rule was amended (commit
+#: d2cc24e): only these can be read under :data:`surprise_lib.stats.RULES`'
+#: ``registered`` rule. The plans added later were registered under the
+#: amended rule, which is then their rule as registered too.
+FIRST_RULE_PLANS = frozenset({
+    "plan-cartpole-polemass",
+    "plan-halfcheetah-eta",
+    "plan-halfcheetah-headangle",
+    "plan-mountaincar",
+    "plan-mountaincar-power",
+})  # fmt: skip
 DIRECTIONS = ("greater", "less")
 
 
@@ -164,6 +177,7 @@ class Plan:
     alpha: float = 0.05
     registered: str = ""
     note: str = ""
+    name: str = ""  # the sweep's name, e.g. "plan-cartpole-polemass"
     stages: tuple[int, ...] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -178,14 +192,25 @@ class Plan:
         sizes = list(range(self.stage_size, self.max_seeds, self.stage_size))
         object.__setattr__(self, "stages", (*sizes, self.max_seeds))
 
+    def rule(self, reading: str = "amended") -> str:
+        """The decision rule of this plan under ``reading`` (one of
+        :data:`surprise_lib.stats.RULES`): "registered" means the rule the plan
+        was registered under, which is the amended one for the plans of
+        after the amendment (:data:`FIRST_RULE_PLANS`)."""
+        checks.one_of("rule", reading, RULES)
+        first = reading == "registered" and self.name in FIRST_RULE_PLANS
+        return "registered" if first else "amended"
+
     @property
     def bounds(self) -> np.ndarray:
         """The z boundary of each stage."""
         return boundaries([n / self.max_seeds for n in self.stages], self.alpha)
 
 
-def plan_from_dict(data: dict[str, Any], experiment: str, source: str = "plan") -> Plan:
-    """A :class:`Plan` from a sweep file's ``[plan]`` table."""
+def plan_from_dict(
+    data: dict[str, Any], experiment: str, source: str = "plan", name: str = ""
+) -> Plan:
+    """A :class:`Plan` from a sweep file's ``[plan]`` table (``name``: the sweep's)."""
     data = dict(data)
     tests = data.pop("tests", [])
     allowed = {"stage_size", "max_seeds", "alpha", "registered", "note"}
@@ -196,7 +221,7 @@ def plan_from_dict(data: dict[str, Any], experiment: str, source: str = "plan") 
         parsed = tuple(PlanTest(**t) for t in tests)
     except TypeError as err:
         raise ValueError(f"{source}: bad [[plan.tests]] entry ({err})") from None
-    return Plan(experiment=experiment, tests=parsed, **data)
+    return Plan(experiment=experiment, tests=parsed, name=name, **data)
 
 
 def stage_seeds(plan: Plan, stage: int) -> tuple[int, ...]:
@@ -220,28 +245,28 @@ def level(plan: Plan, stage: int) -> float:
     return float(2 * norm.sf(plan.bounds[stage - 1]))
 
 
-def look(plan: Plan, table: pd.DataFrame) -> pd.DataFrame:
+def look(plan: Plan, table: pd.DataFrame, rule: str = "amended") -> pd.DataFrame:
     """Each test of ``plan`` at its stopping stage in ``table`` (the long table
     of :func:`surprise_lib.results.load`; see :func:`stopping_stage`): one row
     per test with the stage, seeds per arm, difference, p-values, z, boundary
     and decision (one of :data:`surprise_lib.stats.VERDICTS`, or "continue"
-    while an undecided test has stages left)."""
-    stage, n = stopping_stage(plan, table)
-    return pd.DataFrame([_look_at(plan, test, table, stage, n) for test in plan.tests])
+    while an undecided test has stages left). ``rule``: see :meth:`Plan.rule`."""
+    stage, n = stopping_stage(plan, table, rule)
+    return pd.DataFrame([_look_at(plan, test, table, stage, n, rule) for test in plan.tests])
 
 
-def stopping_stage(plan: Plan, table: pd.DataFrame) -> tuple[int, int]:
+def stopping_stage(plan: Plan, table: pd.DataFrame, rule: str = "amended") -> tuple[int, int]:
     """The stage at which ``plan`` is read, and its seeds per arm; (0, 0) before
     the first.
 
     Only stages that every arm of the plan has finished count. The plan stops
     at the first of them whose look decides its primary test; seeds of later
     stages (run ahead, or by hand) change nothing. Until then it is read at
-    its last complete stage."""
+    its last complete stage. ``rule``: see :meth:`Plan.rule`."""
     done = _complete_stages(plan, table)
     primary = next(t for t in plan.tests if t.primary)
     for k in done:
-        row = _look_at(plan, primary, table, k, plan.stages[k - 1])
+        row = _look_at(plan, primary, table, k, plan.stages[k - 1], rule)
         if row["decision"] not in ("continue", "inconclusive"):
             return k, plan.stages[k - 1]
     return (done[-1], plan.stages[done[-1] - 1]) if done else (0, 0)
@@ -272,8 +297,11 @@ def missing_seeds(plan: Plan, table: pd.DataFrame, stage: int) -> dict[str, tupl
     }
 
 
-def _look_at(plan: Plan, test: PlanTest, table: pd.DataFrame, stage: int, n: int) -> dict:
-    """One test of ``plan`` at ``stage`` (its seeds 0 .. n - 1)."""
+def _look_at(
+    plan: Plan, test: PlanTest, table: pd.DataFrame, stage: int, n: int, rule: str = "amended"
+) -> dict:
+    """One test of ``plan`` at ``stage`` (its seeds 0 .. n - 1), decided by
+    ``plan.rule(rule)``."""
     row: dict[str, Any] = {
         "claim": test.claim, "label": test.label, "kind": test.kind,
         "primary": test.primary, "stage": stage, "stages": len(plan.stages),
@@ -292,7 +320,7 @@ def _look_at(plan: Plan, test: PlanTest, table: pd.DataFrame, stage: int, n: int
     p_tost = tost(x, y, test.margin)
     diff = float(x.mean() - y.mean())
     z = math.copysign(norm.isf(p_welch / 2), diff) if p_welch < 1 else 0.0
-    decision = decide(test.sign, diff, p_welch, p_tost, alpha)
+    decision = decide(test.sign, diff, p_welch, p_tost, alpha, plan.rule(rule))
     if decision == "inconclusive" and stage < len(plan.stages):
         decision = "continue"
     return {**row, "difference": diff, "p_value": p_welch, "tost_p": p_tost, "z": z,
@@ -331,11 +359,12 @@ class Standing:
         return "; ".join(f"{arm} seeds {seed_ranges(s)}" for arm, s in self.missing.items())
 
 
-def standing(plan: Plan, table: pd.DataFrame) -> Standing:
+def standing(plan: Plan, table: pd.DataFrame, rule: str = "amended") -> Standing:
     """``plan`` read over ``table``: its tests at the stopping stage, the
     primary test's decision and, while it goes on, the seeds each arm still
-    lacks for the next stage (:func:`missing_seeds`)."""
-    looked = look(plan, table)
+    lacks for the next stage (:func:`missing_seeds`). ``rule``: see
+    :meth:`Plan.rule`."""
+    looked = look(plan, table, rule)
     primary = looked[looked.primary].iloc[0]
     stage = int(primary.stage)
     going_on = primary.decision == "continue"

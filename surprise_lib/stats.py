@@ -21,6 +21,7 @@ import pandas as pd
 
 __all__ = [
     "KEYS",
+    "RULES",
     "VERDICTS",
     "Comparison",
     "compare",
@@ -79,8 +80,24 @@ def success_rate(values: pd.Series, threshold: float = 0.0) -> dict[str, float]:
 VERDICTS = ("reproduced", "contradicted", "equivalent", "inconclusive")
 
 
+#: The two decision rules a plan can be read under. ``amended`` is the rule of
+#: commit d2cc24e (2026-12-18 06:41 UTC, before any look), which the claims
+#: table applies: every test has a margin and can end *equivalent*, and TOST
+#: runs at the look's two-sided level. ``registered`` is the rule the first
+#: plans were registered under (commit 5edce70, 06:08 UTC): a difference test
+#: ends only when Welch's test crosses, and a sameness test is *contradicted*
+#: once Welch's test crosses, else *equivalent* once TOST passes at the
+#: one-sided level ``alpha / 2``. ``plans/README.md`` tells the story.
+RULES = ("amended", "registered")
+
+
 def decide(
-    direction: int, difference: float, p_difference: float, p_equivalence: float, alpha: float
+    direction: int,
+    difference: float,
+    p_difference: float,
+    p_equivalence: float,
+    alpha: float,
+    rule: str = "amended",
 ) -> str:
     """The verdict of one comparison, from its two tests at the level ``alpha``.
 
@@ -90,12 +107,22 @@ def decide(
     ``p_equivalence`` that of the equivalence test (NaN when there is none).
     ``alpha`` is the level of this look: 0.05 for a fixed-sample test, or the
     boundary of a group-sequential plan at one interim look. See
-    :data:`VERDICTS` for the rules.
+    :data:`VERDICTS` for the rules. ``rule`` is one of :data:`RULES`.
     """
     if direction not in (-1, 0, 1):
         raise ValueError(f"direction must be -1, 0 or +1, got {direction!r}")
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    if rule == "registered":
+        if p_difference < alpha:
+            if direction == 0:
+                return "contradicted"
+            return "reproduced" if np.sign(difference) == direction else "contradicted"
+        if direction == 0 and p_equivalence < alpha / 2:
+            return "equivalent"
+        return "inconclusive"
     if direction == 0:
         if p_equivalence < alpha:
             return "equivalent"

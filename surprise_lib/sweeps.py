@@ -346,7 +346,9 @@ def sweep_from_dict(data: dict[str, Any], source: str = "sweep") -> Sweep:
     if "plan" in data:
         if len(data["experiments"]) != 1:
             raise ValueError(f"{source}: a sweep with a plan has exactly one experiment")
-        plan = plan_from_dict(data["plan"], data["experiments"][0], source)
+        plan = plan_from_dict(
+            data["plan"], data["experiments"][0], source, str(data.get("name", ""))
+        )
     seeds = tuple(range(plan.max_seeds)) if plan else (0, 1, 2)
     return Sweep(
         name=str(data["name"]),

@@ -221,3 +221,59 @@ def test_plan_command_says_which_seeds_the_next_stage_needs(tmp_path: Path, caps
     latest = max(starts, key=starts.get)
     assert f"run the next stage from {latest}, the latest" in out
     assert all(f"{c} (" in out for c in starts)
+
+
+def test_the_rule_as_first_registered_and_as_amended() -> None:
+    """Same data, two rules: under the amended rule a difference test can end
+    equivalent and TOST runs at the two-sided level; under the rule the first
+    plans were registered with, a difference test ends only by crossing and
+    TOST runs at the one-sided level."""
+    from dataclasses import replace
+
+    from surprise_lib.stats import decide
+
+    # Two arms alike and tight: TOST passes, Welch does not cross.
+    rng = np.random.default_rng(3)
+    alike = _table(list(rng.normal(0, 0.2, 10)), list(rng.normal(0, 0.2, 10)))
+    first = replace(_plan(direction="greater"), name="plan-cartpole-polemass")
+    later = replace(first, name="plan-cartpole")  # registered under the amended rule
+    assert look(first, alike).iloc[-1].decision == "equivalent"
+    assert look(first, alike, rule="registered").iloc[-1].decision == "inconclusive"
+    assert look(later, alike, rule="registered").iloc[-1].decision == "equivalent"
+    assert first.rule("registered") == "registered" and later.rule("registered") == "amended"
+    # A sameness: crossing is checked first, and TOST needs half the level.
+    assert decide(0, 1.0, 0.01, 0.001, 0.05, "registered") == "contradicted"
+    assert decide(0, 1.0, 0.01, 0.001, 0.05) == "equivalent"
+    assert decide(0, 0.1, 0.5, 0.03, 0.05, "registered") == "inconclusive"
+    assert decide(0, 0.1, 0.5, 0.02, 0.05, "registered") == "equivalent"
+    assert decide(1, 2.0, 0.01, 0.5, 0.05, "registered") == "reproduced"
+    assert decide(1, 0.1, 0.5, 0.001, 0.05, "registered") == "inconclusive"
+    with pytest.raises(ValueError, match="rule must be one of"):
+        decide(1, 0.1, 0.5, 0.001, 0.05, "first")
+    with pytest.raises(ValueError, match="rule"):
+        first.rule("first")
+
+
+def test_the_first_rule_plans_are_those_of_the_registration_commit() -> None:
+    """FIRST_RULE_PLANS names exactly the plans of commit 5edce70, read from git
+    where the history is there (a source download has none)."""
+    import subprocess
+    import tomllib
+
+    from surprise_lib.sequential import FIRST_RULE_PLANS
+
+    listed = subprocess.run(
+        ["git", "-C", str(REPO), "show", "--name-only", "--format=", "5edce70", "--", "plans"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    if listed.returncode != 0:
+        pytest.skip("no git history here")
+    names = set()
+    for path in listed.stdout.split():
+        if path.endswith(".toml"):
+            text = subprocess.run(
+                ["git", "-C", str(REPO), "show", f"5edce70:{path}"],
+                capture_output=True, text=True, check=True,
+            ).stdout  # fmt: skip
+            names.add(tomllib.loads(text)["name"])
+    assert names == FIRST_RULE_PLANS
