@@ -94,6 +94,9 @@ class PlanCommand:
     """sweep files with a [plan] table"""
     out: Path = Path("results")
     """results folder"""
+    rule: Literal["amended", "registered"] = "amended"
+    """amended: the rule the claims table applies; registered: the rule each plan
+    was first registered under (plans/README.md, "Changes after registration")"""
 
 
 @dataclass
@@ -333,10 +336,11 @@ def _plan(cmd: PlanCommand) -> int:
         sweep = load_sweep(str(path))
         if sweep.plan is None:
             raise ValueError(f"{path}: no [plan] table")
-        where = standing(sweep.plan, table)
+        where = standing(sweep.plan, table, cmd.rule)
+        under = f"; the rule as {cmd.rule}" if cmd.rule != "amended" else ""
         print(
             f"{sweep.name} ({sweep.plan.experiment}; stages of {sweep.plan.stage_size} "
-            f"seeds per arm, at most {sweep.plan.max_seeds}):"
+            f"seeds per arm, at most {sweep.plan.max_seeds}{under}):"
         )
         print(where.looked.round(4).to_string(index=False, na_rep=""))
         if where.next_stage is not None:
