@@ -304,10 +304,10 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
 
 
 def _running_plan(plans: tuple[Plan, ...], c: Claim) -> tuple[Plan | None, tuple[bool, bool]]:
-    """The plan whose tests run an arm of ``c`` on its task, if any, and which
-    of the two arms it runs."""
+    """The plan whose sweep runs an arm of ``c`` on its task (:meth:`Plan.run_arms`),
+    if any, and which of the two arms it runs."""
     for p in plans:
-        arms = {arm for t in p.tests for arm in t.arms()}
+        arms = p.run_arms()
         ran = (c.arm("a") in arms, c.arm("b") in arms)
         if p.experiment == c.task and any(ran):
             return p, ran

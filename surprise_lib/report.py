@@ -15,11 +15,17 @@ import pandas as pd
 from pandas.io.formats.style import Styler
 
 __all__ = [
+    "CLAIM_WORDS",
     "FIGURES",
     "code_versions",
     "describe",
     "finished_manifests",
+    "glance_table",
     "plan_commits",
+    "rule_readings",
+    "runs_at",
+    "summary_lines",
+    "support",
     "titled",
     "verdict_table",
     "verdict_tables",
@@ -244,7 +250,7 @@ def plan_commits(results_dir: str | Path, plan, finished: pd.DataFrame | None = 
     versions against each other where it can. ``finished`` reuses the
     manifests of :func:`finished_manifests`."""
     done = finished_manifests(results_dir) if finished is None else finished
-    arms = {arm for test in plan.tests for arm in test.arms()}
+    arms = plan.run_arms()  # the arms its sweep runs, not those it compares with
     if done.empty:
         return pd.Series(dtype=int, name="runs")
     arm = pd.Series(list(zip(done.method, done.variant, strict=True)), index=done.index)
@@ -252,3 +258,146 @@ def plan_commits(results_dir: str | Path, plan, finished: pd.DataFrame | None = 
     latest = mine.groupby(mine.git_commit.str[:12]).started.max().sort_values()
     counts = mine.git_commit.str[:12].value_counts()
     return counts.reindex(latest.index).rename("runs").rename_axis("commit")
+
+
+#: Each claim of the paper in one sentence, for :func:`summary_lines`.
+CLAIM_WORDS = {
+    "C1": (
+        "with identical agents, the balancing Teacher learns as well as surprise "
+        "maximisation, and TRPO and PPO without a surprise bonus fail"
+    ),
+    "C2": (
+        "with a differently built Student, the balancing Teacher's Student earns more "
+        "than the surprise maximiser's (MountainCar excepted), while the Teachers learn alike"
+    ),
+    "C3": "on MountainCar the balancing Teacher demonstrates larger forces to its weaker Student",
+    "C4": "on HalfCheetah a heavier Student weight (η0_S 0.005 against 0.001) helps the Student",
+}
+
+
+def support(row) -> str:
+    """Whether one row of :func:`claims` speaks for its claim ("for"), against it
+    ("against") or neither yet ("open"). A claimed difference is supported when
+    *reproduced*; *contradicted* or *equivalent* (an effect of the margin's size
+    ruled out) go against it. A claimed sameness is supported when *equivalent*
+    and contradicted when *contradicted*."""
+    sameness = str(row.expected).startswith("|")
+    if row.verdict == "inconclusive":
+        return "open"
+    if sameness:
+        return "for" if row.verdict == "equivalent" else "against"
+    return "for" if row.verdict == "reproduced" else "against"
+
+
+def _where(rows: pd.DataFrame) -> str:
+    """ "cartpole (teacher, ours vs trpo)" for each row, joined in words."""
+    parts = [f"{r.task} ({r.who}, {r.arm_a} vs {r.arm_b})" for r in rows.itertuples()]
+    return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
+
+
+def summary_lines(rows: pd.DataFrame) -> list[str]:
+    """One line of Markdown per claim (C1 to C4) of :func:`claims`' rows: what
+    the paper says, what the runs here say (the comparisons for, against and
+    still open, named where they decide), and a verdict in words: *holds*
+    (some for, none against), *does not hold* (some against, none for),
+    *holds in part* (both), *undecided* (all open)."""
+    lines = []
+    for claim, words in CLAIM_WORDS.items():
+        mine = rows[rows.claim.str.startswith(claim)]
+        if mine.empty:
+            continue
+        said = mine.apply(support, axis=1)
+        n_for, n_against = int((said == "for").sum()), int((said == "against").sum())
+        n_open = int((said == "open").sum())
+        if n_for and n_against:
+            verdict = "holds in part"
+        elif n_for:
+            verdict = "holds"
+        elif n_against:
+            verdict = "does not hold"
+        else:
+            verdict = "undecided"
+        many = "comparisons" if len(mine) > 1 else "comparison"
+        found = [f"{len(mine)} {many}: {n_for} for, {n_against} against, {n_open} open"]
+        if n_for:
+            found.append(f"for: {_where(mine[said == 'for'])}")
+        if n_against:
+            found.append(f"against: {_where(mine[said == 'against'])}")
+        lines.append(f"**{claim} {verdict}.** The paper: {words}. Here, {'; '.join(found)}.")
+    return lines
+
+
+def glance_table(rows: pd.DataFrame) -> pd.DataFrame:
+    """The verdict table as the report shows it: the verdict first, then the
+    claim (a link to the chapter section that tests it) and its figure, task,
+    agent, arms and seeds, the difference with the interval of the deciding
+    test, Welch's p (the difference test), TOST's p with its margin (the
+    sameness test) and the stage of a plan."""
+
+    def linked(row) -> str:
+        return f'<a href="{row.chapter}.html#{row.section}">{row.claim}</a> ({row.figure})'
+
+    return pd.DataFrame({
+        "verdict": rows.verdict,
+        "claim": [linked(r) for r in rows.itertuples()],
+        "task": rows.task, "who": rows.who,
+        "a vs b": rows.arm_a + " vs " + rows.arm_b,
+        "seeds": rows.n_a.astype(str) + "\u00a0/\u00a0" + rows.n_b.astype(str),
+        "a − b [CI]": [interval(r) for r in rows.itertuples()],
+        "Welch p": rows.p_welch.map(_p),
+        "TOST p (margin)": [f"{_p(p)} (±{m:g})" for p, m in zip(rows.p_tost, rows.margin,
+                                                                strict=True)],
+        "plan stage": rows.stage.where(rows.stage != "", "no plan"),
+    })  # fmt: skip
+
+
+def rule_readings(amended: pd.DataFrame, registered: pd.DataFrame) -> pd.DataFrame:
+    """The rows of two :func:`claims` tables, read under the amended rule and
+    under the rule as first registered (``rule=``), whose verdict, stage or
+    seeds differ: per row the stage, seeds, the p-values and level of each
+    reading and its verdict. Empty when the rule changes nothing."""
+    keys = ["claim", "task", "who", "arm_a", "arm_b"]
+    both = amended.merge(registered, on=keys, suffixes=(" amended", " registered"))
+    differs = (
+        (both["verdict amended"] != both["verdict registered"])
+        | (both["stage amended"] != both["stage registered"])
+        | (both["n_a amended"] != both["n_a registered"])
+    )
+    both = both[differs]
+    out = {"comparison": both.claim + ", " + both.task + ", " + both.who}
+    for reading in ("registered", "amended"):
+        out[f"as {reading}: stage (level)"] = [
+            _stage(s, lv) for s, lv in zip(both[f"stage {reading}"], both[f"level {reading}"],
+                                           strict=True)
+        ]  # fmt: skip
+        out[f"as {reading}: verdict"] = both[f"verdict {reading}"]
+    table = pd.DataFrame(out)
+    table.insert(1, "Welch p", both["p_welch amended"].map(_p))
+    table.insert(2, "TOST p", both["p_tost amended"].map(_p))
+    return table.reset_index(drop=True)
+
+
+def runs_at(finished: pd.DataFrame, when: str, plans) -> pd.DataFrame:
+    """Per plan, the finished runs of its arms that existed at the time
+    ``when`` (ISO 8601, UTC) by their manifests' end times, split into the
+    plan's first stage and later stages: what a plan change at ``when`` could
+    have seen. ``finished`` is :func:`finished_manifests`' table."""
+    moment = pd.Timestamp(when)
+    ended = pd.to_datetime(finished.updated, utc=True)
+    rows = []
+    for plan in plans:
+        arms = {arm for test in plan.tests for arm in test.arms()}
+        arm = pd.Series(list(zip(finished.method, finished.variant, strict=True)),
+                        index=finished.index)  # fmt: skip
+        mine = finished[(finished.experiment == plan.experiment) & arm.isin(arms)
+                        & (ended <= moment)]  # fmt: skip
+        first = mine.seed < plan.stages[0]
+        later = mine[~first]
+        rows.append({
+            "plan": plan.name, "stage-1 runs": int(first.sum()),
+            "later runs": len(later),
+            "later runs, which": ", ".join(sorted(
+                f"{m}/{v} seed {s}" for m, v, s in zip(later.method, later.variant,
+                                                        later.seed, strict=True))),
+        })  # fmt: skip
+    return pd.DataFrame(rows)

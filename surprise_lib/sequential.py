@@ -178,6 +178,9 @@ class Plan:
     registered: str = ""
     note: str = ""
     name: str = ""  # the sweep's name, e.g. "plan-cartpole-polemass"
+    # The (method, variant) arms the plan's sweep runs; empty: its tests' arms.
+    # A plan may compare with arms that other sweeps run (authors-baselines-*).
+    runs: frozenset[tuple[str, str]] = frozenset()
     stages: tuple[int, ...] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -201,6 +204,10 @@ class Plan:
         first = reading == "registered" and self.name in FIRST_RULE_PLANS
         return "registered" if first else "amended"
 
+    def run_arms(self) -> frozenset[tuple[str, str]]:
+        """The (method, variant) arms this plan's sweep runs."""
+        return self.runs or frozenset(arm for t in self.tests for arm in t.arms())
+
     @property
     def bounds(self) -> np.ndarray:
         """The z boundary of each stage."""
@@ -208,9 +215,14 @@ class Plan:
 
 
 def plan_from_dict(
-    data: dict[str, Any], experiment: str, source: str = "plan", name: str = ""
+    data: dict[str, Any],
+    experiment: str,
+    source: str = "plan",
+    name: str = "",
+    runs: frozenset[tuple[str, str]] = frozenset(),
 ) -> Plan:
-    """A :class:`Plan` from a sweep file's ``[plan]`` table (``name``: the sweep's)."""
+    """A :class:`Plan` from a sweep file's ``[plan]`` table (``name``: the
+    sweep's; ``runs``: the arms it runs)."""
     data = dict(data)
     tests = data.pop("tests", [])
     allowed = {"stage_size", "max_seeds", "alpha", "registered", "note"}
@@ -221,7 +233,7 @@ def plan_from_dict(
         parsed = tuple(PlanTest(**t) for t in tests)
     except TypeError as err:
         raise ValueError(f"{source}: bad [[plan.tests]] entry ({err})") from None
-    return Plan(experiment=experiment, tests=parsed, name=name, **data)
+    return Plan(experiment=experiment, tests=parsed, name=name, runs=frozenset(runs), **data)
 
 
 def stage_seeds(plan: Plan, stage: int) -> tuple[int, ...]:

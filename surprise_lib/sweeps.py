@@ -346,8 +346,15 @@ def sweep_from_dict(data: dict[str, Any], source: str = "sweep") -> Sweep:
     if "plan" in data:
         if len(data["experiments"]) != 1:
             raise ValueError(f"{source}: a sweep with a plan has exactly one experiment")
+        variants = _variants(data.get("variants", [{}]), f"{source}: variants")
+        ran = frozenset(
+            (m, v.label)
+            for m in data["methods"]
+            for v in variants
+            if not v.methods or m in v.methods
+        )
         plan = plan_from_dict(
-            data["plan"], data["experiments"][0], source, str(data.get("name", ""))
+            data["plan"], data["experiments"][0], source, str(data.get("name", "")), ran
         )
     seeds = tuple(range(plan.max_seeds)) if plan else (0, 1, 2)
     return Sweep(

@@ -13,6 +13,11 @@ The same run (configuration, seed, code) also has another history on another
 CPU model, because torch's kernels round differently there: bit-identity holds
 within one CPU model only. :func:`cpu_check` asks whether the committed runs
 of two CPU models are draws from one distribution.
+
+"Indistinguishable" is only as strong as the seeds behind it, so every check
+also says how large a difference it could have found: ``detectable``, the
+difference of the means that a two-sided t-test, at its level and with its
+seeds and spreads, finds four times in five (:func:`detectable`).
 """
 
 from __future__ import annotations
@@ -27,6 +32,33 @@ from surprise_lib.stats import per_seed, welch
 
 WHO = {"teacher_return": "Teacher", "student_return": "Student"}
 
+#: The power at which :func:`detectable` states the smallest difference found.
+POWER = 0.8
+
+
+def detectable(n_a: int, n_b: int, sd_a: float, sd_b: float, alpha: float = 0.05) -> float:
+    """The smallest difference of two means that a two-sided t-test at level
+    ``alpha`` finds with probability :data:`POWER` (80 %), with ``n_a`` and
+    ``n_b`` seeds whose standard deviations are ``sd_a`` and ``sd_b``: the
+    standardised effect statsmodels' ``TTestIndPower.solve_power`` gives for
+    these arms, times their pooled standard deviation. (That is the power of
+    the pooled-variance t-test; Welch's, which the checks use, has about the
+    same unless the arms differ much in both size and spread.) A check that
+    finds no difference has ruled out little more than differences of this
+    size."""
+    from statsmodels.stats.power import TTestIndPower
+
+    if n_a < 2 or n_b < 2:
+        raise ValueError(f"each arm needs at least 2 seeds, got {n_a} and {n_b}")
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
+    pooled = np.sqrt(((n_a - 1) * sd_a**2 + (n_b - 1) * sd_b**2) / (n_a + n_b - 2))
+    effect = TTestIndPower().solve_power(
+        effect_size=None, nobs1=n_a, alpha=alpha, power=POWER, ratio=n_b / n_a,
+        alternative="two-sided",
+    )  # fmt: skip
+    return float(effect * pooled)
+
 
 def version_check(
     table: pd.DataFrame,
@@ -40,8 +72,11 @@ def version_check(
     of ``table`` (:func:`surprise_lib.results.load`): seeds, means and
     standard deviations of the per-seed statistic (mean return over the last
     ``last`` epochs), the difference (first variant minus second), Welch's and
-    the Kolmogorov-Smirnov p-values, and ``same`` (neither test rejects at
-    ``alpha``: indistinguishable with these seeds, which is not proof of sameness)."""
+    the Kolmogorov-Smirnov p-values, ``detectable`` (the difference Welch's
+    test at ``alpha`` would find with 80 % power with these seeds and spreads,
+    :func:`detectable`), and ``same`` (neither test rejects at ``alpha``:
+    indistinguishable with these seeds, which is not proof of sameness: a
+    difference smaller than ``detectable`` may well be missed)."""
     from scipy.stats import ks_2samp
 
     rows = []
@@ -58,11 +93,14 @@ def version_check(
                     continue
                 p_welch, _, _ = welch(x, y, alpha)
                 p_ks = float(ks_2samp(x, y).pvalue)
+                sd_a, sd_b = x.std(ddof=1), y.std(ddof=1)
                 rows.append({
                     "experiment": experiment, "method": method, "who": who,
-                    "n_a": len(x), "n_b": len(y), "mean_a": x.mean(), "sd_a": x.std(ddof=1),
-                    "mean_b": y.mean(), "sd_b": y.std(ddof=1), "difference": x.mean() - y.mean(),
-                    "p_welch": p_welch, "p_ks": p_ks, "same": min(p_welch, p_ks) >= alpha,
+                    "n_a": len(x), "n_b": len(y), "mean_a": x.mean(), "sd_a": sd_a,
+                    "mean_b": y.mean(), "sd_b": sd_b, "difference": x.mean() - y.mean(),
+                    "p_welch": p_welch, "p_ks": p_ks,
+                    "detectable": detectable(len(x), len(y), sd_a, sd_b, alpha),
+                    "same": min(p_welch, p_ks) >= alpha,
                 })  # fmt: skip
     return pd.DataFrame(rows)
 
@@ -97,6 +135,7 @@ def cpu_check(
     variant: str = "default",
     *,
     minimum: int = 5,
+    alone_only: bool = False,
     last: int = 20,
     alpha: float = 0.05,
 ) -> pd.DataFrame:
@@ -107,13 +146,18 @@ def cpu_check(
     experiment with at least ``minimum`` runs on each. Its column ``cpus``
     names the two. In the committed results the CPU model goes with the code
     version and the seeds each machine ran, so a row that differs says the
-    two groups differ, not that the CPU made them."""
+    two groups differ, not that the CPU made them.
+
+    ``alone_only`` keeps only the runs trained alone (manifests without a
+    ``batch`` entry), so that batching, which changes the arithmetic too, is
+    not mixed into the comparison of the two CPU models."""
     from surprise_lib import results
 
     runs = table[table.variant == variant]
-    cpu = pd.Series(
-        {r: results.read_manifest(Path(root) / r).get("cpu") for r in runs.run.unique()}
-    )
+    manifests = {r: results.read_manifest(Path(root) / r) for r in runs.run.unique()}
+    if alone_only:
+        runs = runs[runs.run.isin([r for r, m in manifests.items() if not m.get("batch")])]
+    cpu = pd.Series({r: manifests[r].get("cpu") for r in runs.run.unique()}, dtype=object)
     rows = []
     for experiment in sorted(runs.experiment.unique()):
         here = runs[runs.experiment == experiment]
@@ -133,8 +177,11 @@ def version_table(check: pd.DataFrame) -> pd.DataFrame:
     """A :func:`version_check` (or :func:`batching_check`, :func:`cpu_check`)
     as a page shows it, narrow enough for the text column: per experiment,
     method and agent, the seeds of (a) and (b), the mean ± standard deviation
-    of each, the two p-values, and ``same`` (the difference of the means is
-    left to the reader: with it the table is wider than the column)."""
+    of each, the two p-values, ``detectable ±`` (the difference of the means
+    the check finds with 80 % power: a true difference of this size, either
+    way, escapes the t-test one time in five) and ``same`` (the difference
+    of the means is left to the reader: with it the table is wider than the
+    column)."""
 
     def spread(mean: float, sd: float) -> str:
         return f"{mean:.1f}\u00a0± {sd:.1f}"  # wrapped, if at all, after the ±
@@ -146,9 +193,10 @@ def version_table(check: pd.DataFrame) -> pd.DataFrame:
         "experiment": r.experiment, "method": r.method, "who": r.who,
         "seeds (a / b)": f"{r.n_a}\u00a0/\u00a0{r.n_b}",
         "a": spread(r.mean_a, r.sd_a), "b": spread(r.mean_b, r.sd_b),
-        "p (Welch)": p(r.p_welch), "p (KS)": p(r.p_ks), "same": r.same,
+        "p (Welch)": p(r.p_welch), "p (KS)": p(r.p_ks),
+        "detectable ±": f"{r.detectable:.1f}", "same": r.same,
     } for r in check.itertuples()]  # fmt: skip
-    columns = ["seeds (a / b)", "a", "b", "p (Welch)", "p (KS)", "same"]
+    columns = ["seeds (a / b)", "a", "b", "p (Welch)", "p (KS)", "detectable ±", "same"]
     index = ["experiment", "method", "who"]
     return pd.DataFrame(rows, columns=index + columns).set_index(index)
 

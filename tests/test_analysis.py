@@ -13,6 +13,8 @@ import pytest
 from surprise_lib import analysis, stats
 from surprise_lib.runner import execute
 from surprise_lib.sweeps import RunSpec
+
+REPO = Path(__file__).resolve().parents[1]
 from surprise_lib.teaching import TeachingConfig
 
 
@@ -408,3 +410,84 @@ def test_claims_reads_a_folder_of_plans_and_names_a_bad_one(tmp_path: Path) -> N
         analysis.claims("unused", claim="C3", table=table, plans=["C3"])
     with pytest.raises(ValueError, match="no plans folder"):
         analysis.claims("unused", claim="C3", table=table, plans=tmp_path / "none")
+
+
+def _rows(verdicts: list[tuple[str, str, str]]) -> pd.DataFrame:
+    """Claims rows (claim, expected, verdict) with the other columns the report reads."""
+    return pd.DataFrame(
+        [
+            {"claim": c, "expected": e, "verdict": v, "task": f"t{i}", "who": "teacher",
+             "arm_a": "ours", "arm_b": "trpo"}
+            for i, (c, e, v) in enumerate(verdicts)
+        ]
+    )  # fmt: skip
+
+
+def test_summary_lines_say_what_each_claim_comes_to() -> None:
+    from surprise_lib import report
+
+    rows = _rows([
+        ("C1 baselines fail", "a > b", "reproduced"),
+        ("C1 pair = surprise", "|a - b| < 10", "contradicted"),
+        ("C2 Student gains", "a > b", "equivalent"),  # an effect of the margin ruled out
+        ("C3 larger forces", "a > b", "inconclusive"),
+        ("C4 heavier weight", "a > b", "reproduced"),
+    ])  # fmt: skip
+    c1, c2, c3, c4 = report.summary_lines(rows)
+    assert c1.startswith("**C1 holds in part.**")
+    assert "2 comparisons: 1 for, 1 against, 0 open" in c1
+    assert "for: t0 (teacher, ours vs trpo)" in c1 and "against: t1 (teacher" in c1
+    assert c2.startswith("**C2 does not hold.**") and "1 comparison:" in c2
+    assert c3.startswith("**C3 undecided.**") and "0 for, 0 against, 1 open" in c3
+    assert c4.startswith("**C4 holds.**")
+    assert report.support(rows.iloc[1]) == "against"
+    assert report.support(_rows([("C1", "|a - b| < 1", "equivalent")]).iloc[0]) == "for"
+
+
+def test_rule_readings_show_only_the_rows_a_rule_changes() -> None:
+    from surprise_lib import report
+
+    base = {"claim": "C2 Student gains", "task": "cartpole-polemass", "who": "student",
+            "arm_a": "ours", "arm_b": "surprise", "n_a": 70, "stage": "7 of 10",
+            "level": 0.0123, "p_welch": 0.74, "p_tost": 0.0096}  # fmt: skip
+    same = {**base, "task": "cartpole-xlimit"}
+    amended = pd.DataFrame([{**base, "verdict": "equivalent"}, {**same, "verdict": "equivalent"}])
+    registered = pd.DataFrame([{**base, "verdict": "inconclusive"},
+                               {**same, "verdict": "equivalent"}])  # fmt: skip
+    shown = report.rule_readings(amended, registered)
+    assert len(shown) == 1 and "cartpole-polemass" in shown.comparison.iloc[0]
+    assert shown["as registered: verdict"].iloc[0] == "inconclusive"
+    assert shown["as amended: verdict"].iloc[0] == "equivalent"
+    assert shown["as amended: stage (level)"].iloc[0] == "7 of 10 (0.012)"
+    assert report.rule_readings(amended, amended).empty
+
+
+def test_runs_at_counts_what_existed_at_a_moment() -> None:
+    from surprise_lib import report
+    from surprise_lib.sequential import Plan, PlanTest
+
+    test = PlanTest("C2", "t", "student", "student_return", "ours", "surprise",
+                    direction="greater", margin=5.0, primary=True)  # fmt: skip
+    plan = Plan("mountaincar-power", (test,), stage_size=10, max_seeds=20, name="p")
+    finished = pd.DataFrame({
+        "experiment": ["mountaincar-power"] * 4 + ["cartpole"],
+        "method": ["ours", "ours", "surprise", "ours", "ours"],
+        "variant": ["default"] * 5, "seed": [3, 10, 11, 12, 10],
+        "updated": ["2026-12-18T06:00:00+00:00", "2026-12-18T06:30:00+00:00",
+                    "2026-12-18T06:40:00+00:00", "2026-12-18T07:00:00+00:00",
+                    "2026-12-18T06:00:00+00:00"],
+    })  # fmt: skip
+    row = report.runs_at(finished, "2026-12-18T06:41:31Z", [plan]).iloc[0]
+    assert (row["stage-1 runs"], row["later runs"]) == (1, 2)
+    assert row["later runs, which"] == "ours/default seed 10, surprise/default seed 11"
+
+
+def test_a_plan_that_compares_with_others_runs_does_not_claim_them() -> None:
+    """The authors'-baseline plans compare with the committed balancing runs
+    but run only their baselines: the MountainCar plan's arms stay its own."""
+    from surprise_lib.sweeps import load_sweep
+
+    plan = load_sweep(str(REPO / "plans" / "authors-baselines-mountaincar.toml")).plan
+    assert plan.run_arms() == {("trpo", "authors")}
+    own = load_sweep(str(REPO / "plans" / "mountaincar.toml")).plan
+    assert ("ours", "default") in own.run_arms()

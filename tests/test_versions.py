@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
+from scipy import stats
 
 from surprise_lib.versions import (
     batching_check,
     cpu_check,
+    detectable,
     version_check,
     version_figure,
     version_table,
@@ -39,14 +42,49 @@ def test_same_distributions_are_indistinguishable_and_shifted_ones_are_not():
     assert version_check(fake_runs(0.0), ("mountaincar",)).empty
 
 
+def _t_power(difference: float, sd: float, n_a: int, n_b: int, alpha: float = 0.05) -> float:
+    """Power of the two-sided two-sample t-test from the noncentral t."""
+    df = n_a + n_b - 2
+    shift = difference / (sd * np.sqrt(1 / n_a + 1 / n_b))
+    critical = stats.t.isf(alpha / 2, df)
+    return stats.nct.sf(critical, df, shift) + stats.nct.cdf(-critical, df, shift)
+
+
+def test_detectable_is_the_difference_found_four_times_in_five():
+    # Ten seeds a side, sd 1: the textbook standardised effect 1.32.
+    assert detectable(10, 10, 1.0, 1.0) == pytest.approx(1.325, abs=1e-3)
+    assert _t_power(detectable(10, 10, 1.0, 1.0), 1.0, 10, 10) == pytest.approx(0.8, abs=1e-6)
+    # Unequal arms: the pooled sd, sqrt((9 * 3^2 + 19 * 1^2) / 28), scales it.
+    pooled = np.sqrt((9 * 9 + 19 * 1) / 28)
+    d = detectable(10, 20, 3.0, 1.0)
+    assert _t_power(d, pooled, 10, 20) == pytest.approx(0.8, abs=1e-6)
+    assert detectable(10, 20, 3.0, 1.0, alpha=0.01) > d  # a stricter test needs more
+    assert detectable(40, 40, 1.0, 1.0) < detectable(10, 10, 1.0, 1.0)
+    assert detectable(5, 5, 0.0, 0.0) == 0.0
+    with pytest.raises(ValueError, match="at least 2 seeds, got 1 and 5"):
+        detectable(1, 5, 1.0, 1.0)
+
+
+def test_every_check_row_says_what_it_could_detect():
+    same = version_check(fake_runs(0.0), ("cartpole-xlimit",))
+    for r in same.itertuples():
+        assert r.detectable == pytest.approx(detectable(r.n_a, r.n_b, r.sd_a, r.sd_b))
+    teacher, student = same.detectable
+    assert teacher == pytest.approx(2 * student)  # the Student's return is half the Teacher's
+    assert 3 < teacher < 12  # about 1.3 sd of 5; a shift of 30 is far beyond it
+    assert not version_check(fake_runs(30.0), ("cartpole-xlimit",)).same.any()
+
+
 def test_version_table_shows_a_check_in_few_columns():
-    shown = version_table(version_check(fake_runs(30.0), ("cartpole-xlimit",)))
+    check = version_check(fake_runs(30.0), ("cartpole-xlimit",))
+    shown = version_table(check)
     assert shown.index.names == ["experiment", "method", "who"]
-    columns = ["seeds (a / b)", "a", "b", "p (Welch)", "p (KS)", "same"]
+    columns = ["seeds (a / b)", "a", "b", "p (Welch)", "p (KS)", "detectable ±", "same"]
     assert list(shown.columns) == columns
     row = shown.loc[("cartpole-xlimit", "ours", "Teacher")]
     assert row["seeds (a / b)"] == "10\u00a0/\u00a010" and "\u00a0± " in row["a"]
     assert row["a"].startswith("100.4") and row["p (Welch)"] == "< 0.001" and not row["same"]
+    assert row["detectable ±"] == f"{check.detectable.iloc[0]:.1f}"
     assert version_table(version_check(fake_runs(0.0), ("mountaincar",))).empty
 
 
@@ -89,3 +127,25 @@ def test_cpu_check_splits_one_variant_by_the_cpu_its_manifests_name(tmp_path, mo
     assert cpu_check(runs, tmp_path, minimum=11).empty  # too few runs on each
     same = fake_runs(0.0).assign(variant="default")
     assert cpu_check(same, tmp_path).same.all()
+
+
+def test_cpu_check_can_keep_only_the_runs_made_alone(tmp_path, monkeypatch):
+    from surprise_lib import results
+
+    runs = fake_runs(30.0).assign(variant="default")
+    # Intel ran the "default" seeds, AMD the "batched" ones; seeds 0-3 of each
+    # CPU trained in a batch.
+    manifests = {
+        run: {"cpu": "AMD EPYC" if run.startswith("batched") else "Intel Xeon",
+              **({"batch": {"members": [run]}} if int(run.split("/")[1]) < 4 else {})}
+        for run in runs.run.unique()
+    }  # fmt: skip
+    monkeypatch.setattr(
+        results, "read_manifest", lambda d: manifests[d.relative_to(tmp_path).as_posix()]
+    )
+    every = cpu_check(runs, tmp_path)
+    assert (every.n_a == 10).all() and (every.n_b == 10).all()
+    alone = cpu_check(runs, tmp_path, alone_only=True)
+    assert (alone.n_a == 6).all() and (alone.n_b == 6).all()
+    assert alone.detectable.iloc[0] > 0 and not alone.same.any()
+    assert cpu_check(runs, tmp_path, alone_only=True, minimum=7).empty
