@@ -13,9 +13,9 @@ import pytest
 from surprise_lib import analysis, stats
 from surprise_lib.runner import execute
 from surprise_lib.sweeps import RunSpec
+from surprise_lib.teaching import TeachingConfig
 
 REPO = Path(__file__).resolve().parents[1]
-from surprise_lib.teaching import TeachingConfig
 
 
 def test_wilson_interval_known_values():
