@@ -30,7 +30,7 @@ test: $(STAMP) assets
 	cp -r _config.yml book notebooks results plans sweeps studies $(TEST_SRC)/
 	rm -rf $(TEST_SRC)/book/_build
 	MUJOCO_GL=egl BOOK_SRC=$(TEST_SRC) $(PY) -m pytest $(TEST_SRC)/notebooks \
-		$(TEST_SRC)/book/fidelity.ipynb tests \
+		$(TEST_SRC)/book/provenance.ipynb $(TEST_SRC)/book/fidelity.ipynb tests \
 		--nbmake --nbmake-timeout=1800 --overwrite $(PYTEST_ARGS)
 
 # JupyterLab on the chapters (LAB_DIR), with .venv's kernel, its widget

@@ -25,6 +25,7 @@ parts:
       # (book/intro.md).
   - caption: Appendix
     chapters:
+      - file: book/provenance
       - file: book/fidelity
       - file: book/reproducing
       - file: book/references

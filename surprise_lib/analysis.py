@@ -207,10 +207,7 @@ def claims(
     but at ``alpha``. Columns ``stage`` ("2 of 5"; empty without a plan),
     ``level`` and ``registered`` (a plan test follows the row) say which.
     Without ``plans`` every row is judged at ``alpha`` on every seed.
-    ``rule`` reads the plans under their amended rule (the default, the
-    primary reading) or the rule each was first registered under
-    (``"registered"``; :data:`surprise_lib.stats.RULES`): it decides where
-    each plan stops and the verdicts of the rows a plan test follows.
+    ``rule="registered"``: each plan under its first rule (:data:`~surprise_lib.stats.RULES`).
 
     Each arm gives one number per seed, the mean of the claim's statistic over
     the run's last ``last`` epochs (:func:`per_seed`). Columns: ``claim``

@@ -217,7 +217,7 @@ def _row_readings(table: pd.DataFrame, row: pd.Series, deletions: bool, row_last
         raise ValueError(
             f"{c.claim}, {c.task}, {c.who} ({c.arm_a} against {c.arm_b}): the table gives "
             f"{own!r} where the row says {row['verdict']!r}; is it the table the row was "
-            f"judged over, with last={row_last}?"
+            f"judged over, with last={row_last} and claims' default rule='amended'?"
         )
     out["last10"] = read(10, "mean")[0]
     out["median"] = read(row_last, "median")[0]
@@ -252,8 +252,11 @@ def sensitivity(
     the deletions (the slow part: two tests per seed). ``row_last`` is the
     ``last`` the rows were judged with.
 
-    Raises ValueError when ``table`` does not give a row its own verdict
-    back: then it is not the table the rows were judged over.
+    Verdicts follow :func:`surprise_lib.stats.decide` under its default rule,
+    the ``amended`` one :func:`surprise_lib.analysis.claims` reads plans with
+    by default. Raises ValueError when ``table`` does not give a row its own
+    verdict back: then it is not the table the rows were judged over, or the
+    rows were judged another way (another ``last``, the first registered rule).
     """
     missing = [k for k in _NEEDED if k not in rows]
     if missing:
@@ -283,6 +286,22 @@ class AmongFound:
     p_mann_whitney: float  # two-sided Mann-Whitney p over all the row's seeds
 
 
+def _one_row(rows: pd.DataFrame | pd.Series, claim: str) -> pd.Series:
+    """The row of claim ``claim`` in a claims table, or ``rows`` if it is a row."""
+    if isinstance(rows, pd.Series):
+        return rows
+    if not isinstance(rows, pd.DataFrame):
+        raise TypeError(f"rows must be a claims table or one of its rows; got {type(rows)}")
+    chosen = rows[rows["claim"] == claim]
+    if len(chosen) != 1:
+        labels = ", ".join(dict.fromkeys(rows["claim"]))
+        raise ValueError(
+            f"rows must hold exactly one row of claim {claim!r}, found {len(chosen)}; "
+            f"the claims there are {labels}"
+        )
+    return chosen.iloc[0]
+
+
 def among_found(
     table: pd.DataFrame,
     rows: pd.DataFrame | pd.Series,
@@ -309,19 +328,7 @@ def among_found(
     whose ``claim`` is ``claim`` is read) or that row itself; the seeds are the
     row's (:func:`seed_values`), ``table`` the long table it was judged over.
     """
-    if isinstance(rows, pd.DataFrame):
-        chosen = rows[rows["claim"] == claim]
-        if len(chosen) != 1:
-            labels = ", ".join(dict.fromkeys(rows["claim"]))
-            raise ValueError(
-                f"rows must hold exactly one row of claim {claim!r}, found {len(chosen)}; "
-                f"the claims there are {labels}"
-            )
-        row = chosen.iloc[0]
-    elif isinstance(rows, pd.Series):
-        row = rows
-    else:
-        raise TypeError(f"rows must be a claims table or one of its rows; got {type(rows)}")
+    row = _one_row(rows, claim)
     c = claim_of(row)
     if c.statistic == FOUND_REWARD:
         raise ValueError(f"{c.claim}: its statistic is {FOUND_REWARD!r} already")

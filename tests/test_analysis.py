@@ -445,7 +445,7 @@ def test_summary_lines_say_what_each_claim_comes_to() -> None:
 
 
 def test_rule_readings_show_only_the_rows_a_rule_changes() -> None:
-    from surprise_lib import report
+    from surprise_lib import amendments
 
     base = {"claim": "C2 Student gains", "task": "cartpole-polemass", "who": "student",
             "arm_a": "ours", "arm_b": "surprise", "n_a": 70, "stage": "7 of 10",
@@ -454,16 +454,16 @@ def test_rule_readings_show_only_the_rows_a_rule_changes() -> None:
     amended = pd.DataFrame([{**base, "verdict": "equivalent"}, {**same, "verdict": "equivalent"}])
     registered = pd.DataFrame([{**base, "verdict": "inconclusive"},
                                {**same, "verdict": "equivalent"}])  # fmt: skip
-    shown = report.rule_readings(amended, registered)
+    shown = amendments.rule_readings(amended, registered)
     assert len(shown) == 1 and "cartpole-polemass" in shown.comparison.iloc[0]
     assert shown["as registered: verdict"].iloc[0] == "inconclusive"
     assert shown["as amended: verdict"].iloc[0] == "equivalent"
     assert shown["as amended: stage (level)"].iloc[0] == "7 of 10 (0.012)"
-    assert report.rule_readings(amended, amended).empty
+    assert amendments.rule_readings(amended, amended).empty
 
 
 def test_runs_at_counts_what_existed_at_a_moment() -> None:
-    from surprise_lib import report
+    from surprise_lib import amendments
     from surprise_lib.sequential import Plan, PlanTest
 
     test = PlanTest("C2", "t", "student", "student_return", "ours", "surprise",
@@ -477,7 +477,7 @@ def test_runs_at_counts_what_existed_at_a_moment() -> None:
                     "2026-12-18T06:40:00+00:00", "2026-12-18T07:00:00+00:00",
                     "2026-12-18T06:00:00+00:00"],
     })  # fmt: skip
-    row = report.runs_at(finished, "2026-12-18T06:41:31Z", [plan]).iloc[0]
+    row = amendments.runs_at(finished, "2026-12-18T06:41:31Z", [plan]).iloc[0]
     assert (row["stage-1 runs"], row["later runs"]) == (1, 2)
     assert row["later runs, which"] == "ours/default seed 10, surprise/default seed 11"
 

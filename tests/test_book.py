@@ -26,6 +26,7 @@ OFFLINE = "_static/widgets-offline.js"
 # Pages whose first heading we wrote, with a phrase it must contain.
 HEADINGS = {
     "book/intro": "Balancing Surprise",
+    "book/provenance": "Provenance of the verdicts",
     "book/fidelity": "Fidelity notes",
     "book/reproducing": "Reproducing every figure",
     "book/references": "References",
