@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Iterator
+from pathlib import Path
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
@@ -63,6 +64,34 @@ def process_pool(execute, pending, out, options, workers) -> Iterator:
                 yield futures[future], None, f"worker died: {err!r}"
 
 
+def init_local_ray(num_cpus: int, **kwargs) -> None:
+    """Start a throwaway Ray on this machine with ``num_cpus`` CPUs, without its
+    dashboard and with its start-up lines quiet (``kwargs`` go to ``ray.init``).
+
+    Ray's token authentication needs a token. When none is set (no
+    ``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH`` or ``~/.ray/auth_token``), Ray
+    would write one to ``~/.ray/auth_token`` and announce it with a line naming
+    that path; this gives the local cluster a fresh token in the environment
+    instead, which its processes inherit and nothing writes to disk.
+    """
+    import logging
+
+    import ray
+
+    if not (
+        os.environ.get("RAY_AUTH_TOKEN")
+        or os.environ.get("RAY_AUTH_TOKEN_PATH")
+        or (Path.home() / ".ray" / "auth_token").exists()
+    ):
+        from ray._private.authentication.authentication_token_generator import (
+            generate_new_authentication_token,
+        )
+
+        os.environ["RAY_AUTH_TOKEN"] = generate_new_authentication_token()
+    options = {"log_to_driver": False, "logging_level": logging.WARNING, **kwargs}
+    ray.init(num_cpus=num_cpus, include_dashboard=False, **options)
+
+
 def ray_tasks(execute, pending, out, options, workers, address, sent_files) -> Iterator:
     """Run ``execute`` as Ray tasks of one CPU each, on the cluster at ``address``
     (at most ``workers`` at a time; None: as many as it has CPUs) or on a
@@ -79,12 +108,7 @@ def ray_tasks(execute, pending, out, options, workers, address, sent_files) -> I
     if address:
         ray.init(address=address, runtime_env={"env_vars": env}, **quiet)
     else:
-        ray.init(
-            num_cpus=workers or os.cpu_count() or 1,
-            runtime_env={"env_vars": env},
-            include_dashboard=False,
-            **quiet,
-        )
+        init_local_ray(workers or os.cpu_count() or 1, runtime_env={"env_vars": env})
     try:
         task = ray.remote(num_cpus=1)(execute)
         queue = list(pending)

@@ -465,6 +465,26 @@ def _every_field(cls, prefix=""):
             yield f"{prefix}{f.name}".replace("_", "-")
 
 
+def test_a_local_ray_starts_quietly_and_writes_nothing_to_home(tmp_path: Path) -> None:
+    """On a fresh HOME Ray would write ~/.ray/auth_token and print a line naming
+    it; the local Ray the backend starts has its token in the environment."""
+    code = (
+        "import ray\n"
+        "from surprise_lib.backends import init_local_ray\n"
+        "init_local_ray(1)\n"
+        "assert ray.get(ray.remote(lambda: 7).remote()) == 7\n"
+        "ray.shutdown()\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+    env.update(HOME=str(tmp_path), RAY_LOGGER_LEVEL="warning")
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    assert "auth_token" not in done.stderr + done.stdout, done.stderr
+    assert not (tmp_path / ".ray").exists()
+
+
 def test_help_lists_every_configuration_field(capsys) -> None:
     os.environ["COLUMNS"] = "200"
     with pytest.raises(SystemExit) as exit_info:
