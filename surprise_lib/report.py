@@ -17,6 +17,7 @@ from pandas.io.formats.style import Styler
 __all__ = [
     "CLAIM_WORDS",
     "FIGURES",
+    "baselines_reading",
     "code_versions",
     "describe",
     "finished_manifests",
@@ -347,3 +348,38 @@ def glance_table(rows: pd.DataFrame) -> pd.DataFrame:
                                                                 strict=True)],
         "plan stage": rows.stage.where(rows.stage != "", "no plan"),
     })  # fmt: skip
+
+
+def baselines_reading(authors: pd.DataFrame, ours: pd.DataFrame) -> str:
+    """In words, per task: whether TRPO and PPO fail when trained with the
+    authors' baseline settings. ``authors`` are the claims rows "C1 baselines
+    fail (authors' baseline settings)", ``ours`` the rows "C1 baselines fail"
+    with the library's settings (for the baselines' own late returns)."""
+    parts = []
+    for task in dict.fromkeys(authors.task):
+        rows = authors[authors.task == task]
+        if (rows.n_b < 2).all():
+            parts.append(f"On {task} the authors'-way baselines have no runs yet.")
+            continue
+        said = rows.apply(support, axis=1)
+        n_for = int((said == "for").sum())
+        baselines = []
+        for arm in dict.fromkeys(rows.arm_b):
+            method = arm.split("/")[0]
+            theirs = rows[rows.arm_b == arm].iloc[0]
+            mine = ours[(ours.task == task) & (ours.arm_b == method)]
+            versus = f", against {mine.mean_b.iloc[0]:.1f} ours" if len(mine) else ""
+            baselines.append(
+                f"{method.upper()} ends at a late mean return of {theirs.mean_b:.1f}"
+                f" ({theirs.n_b} seeds){versus}"
+            )
+        if n_for == len(rows):
+            verdict = "they fail: every surprise-driven Teacher earns more"
+        elif n_for:
+            verdict = f"they fail in part: {n_for} of {len(rows)} comparisons show the gap"
+        else:
+            verdict = "they do not fail: no surprise-driven Teacher earns significantly more"
+        parts.append(
+            f"On {task}, trained the authors' way, {verdict}. " + "; ".join(baselines) + "."
+        )
+    return " ".join(parts)

@@ -491,3 +491,24 @@ def test_a_plan_that_compares_with_others_runs_does_not_claim_them() -> None:
     assert plan.run_arms() == {("trpo", "authors")}
     own = load_sweep(str(REPO / "plans" / "mountaincar.toml")).plan
     assert ("ours", "default") in own.run_arms()
+
+
+def test_baselines_reading_says_whether_the_authors_way_baselines_fail() -> None:
+    from surprise_lib import report
+
+    def row(task, a, b, verdict, mean_b, n_b=20):
+        return {"task": task, "arm_a": a, "arm_b": b, "verdict": verdict, "mean_b": mean_b,
+                "n_b": n_b, "expected": "a > b", "claim": "C1", "who": "teacher"}  # fmt: skip
+
+    authors = pd.DataFrame([
+        row("cartpole", "ours", "trpo/authors", "reproduced", 12.5),
+        row("cartpole", "surprise", "trpo/authors", "reproduced", 12.5),
+        row("mountaincar", "ours", "trpo/authors", "inconclusive", 40.0),
+        row("halfcheetah", "ours", "trpo/authors", "inconclusive", float("nan"), n_b=0),
+    ])  # fmt: skip
+    ours = pd.DataFrame([row("cartpole", "ours", "trpo", "inconclusive", 180.0)])
+    text = report.baselines_reading(authors, ours)
+    assert "On cartpole, trained the authors' way, they fail: every" in text
+    assert "TRPO ends at a late mean return of 12.5 (20 seeds), against 180.0 ours" in text
+    assert "On mountaincar, trained the authors' way, they do not fail" in text
+    assert "On halfcheetah the authors'-way baselines have no runs yet." in text
