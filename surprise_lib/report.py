@@ -368,7 +368,7 @@ def baselines_reading(authors: pd.DataFrame, ours: pd.DataFrame) -> str:
             method = arm.split("/")[0]
             theirs = rows[rows.arm_b == arm].iloc[0]
             mine = ours[(ours.task == task) & (ours.arm_b == method)]
-            versus = f", against {mine.mean_b.iloc[0]:.1f} ours" if len(mine) else ""
+            versus = f", against {mine.mean_b.iloc[0]:.1f} with the library's" if len(mine) else ""
             baselines.append(
                 f"{method.upper()} ends at a late mean return of {theirs.mean_b:.1f}"
                 f" ({theirs.n_b} seeds){versus}"

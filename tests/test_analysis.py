@@ -509,6 +509,9 @@ def test_baselines_reading_says_whether_the_authors_way_baselines_fail() -> None
     ours = pd.DataFrame([row("cartpole", "ours", "trpo", "inconclusive", 180.0)])
     text = report.baselines_reading(authors, ours)
     assert "On cartpole, trained the authors' way, they fail: every" in text
-    assert "TRPO ends at a late mean return of 12.5 (20 seeds), against 180.0 ours" in text
+    assert (
+        "TRPO ends at a late mean return of 12.5 (20 seeds), against 180.0 with the library's"
+        in text
+    )
     assert "On mountaincar, trained the authors' way, they do not fail" in text
     assert "On halfcheetah the authors'-way baselines have no runs yet." in text
