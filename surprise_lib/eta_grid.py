@@ -20,9 +20,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.patches import Rectangle
-from PIL import Image
+from PIL import Image, PngImagePlugin
 
-from surprise_lib import checks, plots
+from surprise_lib import checks, figure_text, plots
 from surprise_lib.analysis import compare, per_seed
 from surprise_lib.envs import EPISODE_STEPS, EXPERIMENTS, MOUNTAINCAR
 from surprise_lib.results import ResultsError, load
@@ -42,6 +42,16 @@ __all__ = [
 # A grid variant's folder name, as the eta-grid sweep writes it.
 _LABEL = re.compile(r"eta0_teacher=[0-9.e+-]+,eta0_student=[0-9.e+-]+")
 LAST = 20  # epochs averaged per run: the book's statistic, as in chapters 8-10
+#: The width in CSS px at which chapter 11's sliders show a cell's image at a
+#: 1280 px window: the widget box stretches the image to the cell's output
+#: area (688 px) less its margins, whatever the image's own width.
+SHOWN_PX = 684
+# Drawn 684 px wide (9.5 inches at 72 dpi), the image is shown at its own
+# size, not resampled, and text of 10 pt appears at 10 px
+# (figure_text.LEGIBLE_PX is the least allowed).
+_FIGSIZE = (SHOWN_PX / 72, 7.0)
+_DPI = 72
+_TEXT_PT = 10.0  # the cells' values and the heat maps' tick labels
 
 
 def grid_runs(root: str | os.PathLike, experiment: str) -> pd.DataFrame:
@@ -164,14 +174,14 @@ def _heat_map(ax, finals: pd.DataFrame, experiment: str, cell, title: str, cmap:
         text, colour = ("not run", "0.4") if np.isnan(value) else (f"{value:.0f}", "black")
         if value > 0.6 * top:
             colour = "white"
-        ax.text(j, i, text, ha="center", va="center", fontsize=8, color=colour)
+        ax.text(j, i, text, ha="center", va="center", fontsize=_TEXT_PT, color=colour)
     i, j = etas_t.index(cell[0]), etas_s.index(cell[1])
     ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="black", lw=2.5))
     paper = ETA_MULTIPLIERS.index(1.0)  # the paper's weights: a dashed inner outline
     corner = (paper - 0.38, paper - 0.38)
     ax.add_patch(Rectangle(corner, 0.76, 0.76, fill=False, ls="--", ec="0.2", lw=1.2))
-    ax.set_xticks(range(len(etas_s)), [f"{v:g}" for v in etas_s], fontsize=8)
-    ax.set_yticks(range(len(etas_t)), [f"{v:g}" for v in etas_t], fontsize=8)
+    ax.set_xticks(range(len(etas_s)), [f"{v:g}" for v in etas_s], fontsize=_TEXT_PT)
+    ax.set_yticks(range(len(etas_t)), [f"{v:g}" for v in etas_t], fontsize=_TEXT_PT)
     ax.set(xlabel="η0_S (Student's surprise weight)", ylabel="η0_T (Teacher's surprise weight)")
     ax.set_title(title)
     ax.grid(False)
@@ -189,9 +199,9 @@ def cell_figure(
     cell: tuple[float, float],
     finals: dict[str, pd.DataFrame] | None = None,
 ) -> plt.Figure:
-    """One grid cell: its Teacher and Student learning curves (mean ± std over
-    seeds), beside heat maps of the final Student and Teacher returns over
-    the whole grid with ``cell`` (eta0_T, eta0_S) outlined.
+    """One grid cell: its Teacher and Student learning curves (mean ± standard
+    error over seeds), beside heat maps of the final Student and Teacher
+    returns over the whole grid with ``cell`` (eta0_T, eta0_S) outlined.
 
     ``finals`` (:func:`final_returns` of ``runs`` by column) saves recomputing
     them when drawing every cell of one grid."""
@@ -201,7 +211,7 @@ def cell_figure(
             f"cell {cell} is not on {experiment}'s grid (eta0_T in {etas_t}, eta0_S in {etas_s})"
         )
     finals = finals or {c: final_returns(runs, c) for c in ("student_return", "teacher_return")}
-    fig = plt.figure(figsize=(9.5, 7.0))
+    fig = plt.figure(figsize=_FIGSIZE)
     spec = fig.add_gridspec(2, 2, height_ratios=(1.0, 1.15))
     axes = [fig.add_subplot(spec[0, :]), fig.add_subplot(spec[1, 0]), fig.add_subplot(spec[1, 1])]
     rows = runs[(runs.eta0_teacher == cell[0]) & (runs.eta0_student == cell[1])]
@@ -227,8 +237,12 @@ def cell_figure(
     return fig
 
 
-def png(fig: plt.Figure, dpi: int = 72, colors: int | None = 128) -> bytes:
+def png(fig: plt.Figure, dpi: int = _DPI, colors: int | None = 128) -> bytes:
     """The figure as PNG bytes (and closed), for an image widget.
+
+    The PNG names its smallest text (``Smallest text``, as
+    :func:`surprise_lib.figure_text.png` does), so that a page can tell how
+    large that text appears.
 
     With ``colors`` (2 to 256) the image is reduced to a palette of that many
     colours (median cut), which makes a plot about a third of the size with no
@@ -237,14 +251,19 @@ def png(fig: plt.Figure, dpi: int = 72, colors: int | None = 128) -> bytes:
     """
     if colors is not None and not (checks.is_integer(colors) and 2 <= colors <= 256):
         raise ValueError(f"colors must be an integer from 2 to 256 or None; got {colors!r}")
+    field = figure_text.smallest_field(fig, dpi)
+    metadata = {} if field is None else {"Smallest text": field}
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=dpi)
+    fig.savefig(buffer, format="png", dpi=dpi, metadata=metadata)
     plt.close(fig)
     if colors is None:
         return buffer.getvalue()
     buffer.seek(0)
     with Image.open(buffer) as image:
         palette = image.convert("RGB").quantize(colors=colors, method=Image.Quantize.MEDIANCUT)
+    info = PngImagePlugin.PngInfo()
+    for key, value in metadata.items():
+        info.add_text(key, value)
     out = io.BytesIO()
-    palette.save(out, format="png")
+    palette.save(out, format="png", pnginfo=info)
     return out.getvalue()

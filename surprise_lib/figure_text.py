@@ -4,13 +4,13 @@ The chapters draw with matplotlib; :func:`install` (called by
 :func:`surprise_lib.plots.style`) makes each figure a notebook shows carry two
 text fields in its PNG: ``Title`` (its :func:`caption`, else the figure's
 title, else its panels' titles) and ``Description`` (each panel's title,
-axes, curves and colour scale, in words). The book turns the first into the figure's numbered caption
-and the second into the image's alt text (``book/_ext/figure_captions.py``),
-so the words always match what was drawn. A third field, ``Smallest text``,
-gives the size in points of the smallest text drawn and the resolution the
-PNG was drawn at (``"7.5 pt at 90 dpi"``): with the width a page shows the
-image at, that says how large its smallest text appears to a reader
-(:func:`smallest_text`, :func:`shown_px`).
+axes, curves and colour scale, in words). The book turns the first into the
+figure's numbered caption and the second into the image's alt text
+(``book/_ext/figure_captions.py``), so the words always match what was drawn.
+A third field, ``Smallest text``, gives the size in points of the smallest
+text drawn and the resolution the PNG was drawn at (``"7.5 pt at 90 dpi"``):
+with the width a page shows the image at, that says how large its smallest
+text appears to a reader (:func:`smallest_text`, :func:`shown_px`).
 
 A page shows a PNG at its own width, or scaled down to the text column
 (:data:`COLUMN_PX` at a 1280 px window; :data:`FULL_WIDTH_PX` in a cell
@@ -55,7 +55,9 @@ __all__ = [
 #: PNG is scaled down to it.
 COLUMN_PX = 672
 #: The same in a cell tagged ``full-width``, which also takes the margin
-#: beside the text (136 % of the column, above 992 px of window).
+#: beside the text (136 % of the column above 992 px of window; narrower
+#: windows hide the sidebars and show a wider column, so 1280 px is the
+#: narrowest column a figure meets).
 FULL_WIDTH_PX = 920
 #: The smallest text, in CSS px, that any figure of the book shows at 1280 px.
 LEGIBLE_PX = 9.0
@@ -138,15 +140,20 @@ def describe(fig: Figure) -> tuple[str, str]:
         if entries:
             body = f"{body.rstrip('. ')}. Legend of the figure: {', '.join(entries)}"
     kind = "Chart" if fig.axes else "Image"
-    description = f"{kind}: {title}. {body}" if title else f"{kind}. {body}"
+    # A caption is a sentence; its full stop is not doubled.
+    description = f"{kind}: {title.rstrip('. ')}. {body}" if title else f"{kind}. {body}"
     return title, plain(description.rstrip(". ") + ".")
 
 
 def smallest_text(fig: Figure) -> float | None:
     """The size in points of the smallest non-empty visible text of ``fig``
-    (titles, labels, tick labels, legends, annotations); None if it has none."""
+    (titles, labels, tick labels, legends, annotations); None if it has none.
+
+    The figure is laid out first (without rendering a pixel): a tick label has
+    no text, and so would not count, until the figure has been drawn once."""
     from matplotlib.text import Text
 
+    fig.draw_without_rendering()
     sizes = [
         t.get_fontsize()
         for t in fig.findobj(Text)

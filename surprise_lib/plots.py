@@ -24,6 +24,13 @@ same blue and the Student the same red on every page:
 
 Each function draws into ``ax`` when given one (else into a new figure) and
 returns the Axes, so a chapter can add to the picture.
+
+:func:`caption` gives a figure the caption the book prints beneath it, which
+says what to see in it (:func:`surprise_lib.figure_text.caption`). A page
+scales a figure down to its text column, and no text may then appear smaller
+than :data:`~surprise_lib.figure_text.LEGIBLE_PX` (9 px): at the default
+10 pt a figure is at most about 10 inches wide, or its cell is tagged
+``full-width`` (:mod:`surprise_lib.figure_text` gives the sums).
 """
 
 from __future__ import annotations
@@ -43,6 +50,10 @@ from surprise_lib import checks, figure_text
 # mean_std is named here too: the chapters call plots.mean_std.
 from surprise_lib.bands import BAND_WORDS, BANDS, band, mean_std, smooth_runs
 
+# The chapters call plots.caption too: a figure's caption in the book, saying
+# what to see in it, that the image does not draw.
+from surprise_lib.figure_text import caption
+
 __all__ = [
     "COLUMN_NAMES",
     "GOAL",
@@ -54,6 +65,7 @@ __all__ = [
     "STUDENT",
     "TEACHER",
     "VELOCITY",
+    "caption",
     "column_name",
     "learning_curves",
     "mean_std",

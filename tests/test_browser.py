@@ -8,14 +8,21 @@ and widgets, and that no page asked for anything it could not have.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import base64
+import io
+import os
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import unquote, urlparse
 
 import browsers
 import pytest
 from page_fit import FIGURES_JS, MATH_DONE_JS, OPEN_ALL_JS, OVERFLOW_JS
+from PIL import Image
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+from surprise_lib import figure_text
 
 pytestmark = pytest.mark.browser
 
@@ -41,6 +48,24 @@ class Traffic:
             + [f"non-local request: {x}" for x in self.remote]
             + [f"page error: {x}" for x in self.errors]
         )
+
+
+@pytest.fixture(scope="session")
+def book_html(request: pytest.FixtureRequest) -> Path:
+    """The built site: the session's build (conftest's ``book_build``), or, with
+    ``BOOK_HTML`` set, a site already built from the sources in ``BOOK_SRC``
+    (``BOOK_SRC=/tmp/b BOOK_HTML=/tmp/b/book/_build/html pytest
+    tests/test_browser.py`` checks an old build again without building)."""
+    given = os.environ.get("BOOK_HTML")
+    if given:
+        html = Path(given).resolve()
+        if not (html / "index.html").exists():
+            pytest.fail(f"BOOK_HTML={given} holds no index.html")
+        return html
+    build = request.getfixturevalue("book_build")
+    if build.returncode != 0 or not (build.html / "index.html").exists():
+        pytest.fail(f"the book build failed (exit code {build.returncode}):\n{build.log_tail()}")
+    return build.html
 
 
 # Module scope: Playwright's sync API cannot start a second instance while one
@@ -165,6 +190,144 @@ def test_figures_are_numbered_described_and_enlarge(open_page, toc_files: list[s
     for page_name in toc_files:
         page = opener(f"{page_name}.html")
         problems += [f"{page_name}: {p}" for p in page.evaluate(FIGURES_JS)]
+        page.close()
+    assert not problems, "\n".join(problems)
+
+
+# Every image a reader sees (shown, not a widget's hidden cell), once loaded:
+# its URL, its natural and displayed widths, what names it (its figure number,
+# else its file), and, for an image with no file (a widget's data: or blob:
+# URL), its bytes in base64.
+SHOWN_IMAGES_JS = """
+async () => {
+  const images = [...document.querySelectorAll("main img")].filter(
+    img => img.getClientRects().length > 0);
+  const shown = [];
+  for (const img of images) {
+    img.loading = "eager";
+    try { await img.decode(); } catch (error) {}  // a broken image: another test's
+    const src = img.currentSrc || img.src;
+    let data = null;
+    if (!src.startsWith("file:")) {
+      const bytes = new Uint8Array(await (await fetch(src)).arrayBuffer());
+      let text = "";
+      for (let i = 0; i < bytes.length; i += 8192)
+        text += String.fromCharCode(...bytes.subarray(i, i + 8192));
+      data = btoa(text);
+    }
+    const caption = img.closest("figure")?.querySelector("figcaption")?.innerText || "";
+    const number = (caption.trim().match(/^Fig\\. [0-9.]+/) || [""])[0];
+    const file = src.startsWith("file:") ? src.split("/").pop() : "a widget's image";
+    shown.push({
+      src, data, natural: img.naturalWidth, shown: img.getBoundingClientRect().width,
+      name: number ? `${number} (${file.slice(0, 16)})` : file.slice(0, 40),
+    });
+  }
+  return shown;
+}
+"""
+
+
+def image_bytes(image: dict) -> bytes:
+    """The bytes of an image :data:`SHOWN_IMAGES_JS` found: its file, else its data."""
+    if image.get("data") is not None:
+        return base64.b64decode(image["data"])
+    return Path(unquote(urlparse(image["src"]).path)).read_bytes()
+
+
+def small_text(images: list[dict], read: Callable[[dict], bytes] = image_bytes) -> list[str]:
+    """One line per image whose smallest text a reader sees under
+    ``figure_text.LEGIBLE_PX``: from its PNG's ``Smallest text`` (``"7.5 pt at
+    90 dpi"``), natural width and displayed width (``pt * dpi / 72 * shown /
+    natural``), and per chapter figure (a PNG with ``Description``) that does
+    not say how small its text is. Other images (photographs, animations,
+    the book's own drawings) carry no text to measure and are passed over."""
+    problems = []
+    for image in images:
+        data = read(image)
+        if not data.startswith(b"\x89PNG"):
+            continue
+        with Image.open(io.BytesIO(data)) as png:
+            words, width = dict(getattr(png, "text", {}) or {}), png.width
+        field = words.get("Smallest text")
+        if field is None:
+            if words.get("Description"):
+                problems.append(f"{image['name']} does not say how small its text is")
+            continue
+        natural = image["natural"] or width
+        px = figure_text.shown_px(field, natural, image["shown"])
+        if px < figure_text.LEGIBLE_PX:
+            problems.append(
+                f"{image['name']}: smallest text {px:.1f} px "
+                f"({field}, {natural} px wide shown at {image['shown']:.0f} px; "
+                f"at least {figure_text.LEGIBLE_PX:g} px wanted)"
+            )
+    return problems
+
+
+def wait_for_widgets(page) -> None:
+    """Wait until the widget manager has drawn every widget view of the page."""
+    expected = page.locator("script[type='application/vnd.jupyter.widget-view+json']").count()
+    if expected:
+        page.wait_for_function(
+            "n => document.querySelectorAll('.widget-subarea > .jupyter-widgets').length >= n",
+            arg=expected,
+        )
+
+
+def test_small_text_measures_what_the_reader_sees() -> None:
+    """The helper of the test below, on made-up images (no browser needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(13, 3.4), dpi=90)
+    ax.plot([0, 1], [0, 1], label="Teacher")
+    ax.legend(fontsize=8)
+    ax.set(title="Returns", xlabel="epoch", ylabel="return")
+    wide = figure_text.png(fig)
+    plt.close(fig)
+    natural = Image.open(io.BytesIO(wide)).width
+    files = {"wide": wide, "photo": b"GIF89a", "bare": _png({})}
+    files["no field"] = _png({"Description": "Chart: a curve."})
+
+    def read(image: dict) -> bytes:
+        return files[image["name"]]
+
+    seen = [{"name": "wide", "natural": natural, "shown": 672.0}]
+    (line,) = small_text(seen, read)
+    px = 8 * 90 / 72 * 672 / natural  # 8 pt at 90 dpi, scaled to the column
+    assert line.startswith(f"wide: smallest text {px:.1f} px (8 pt at 90 dpi, {natural} px")
+    assert px < figure_text.LEGIBLE_PX
+    # Shown at its own width the same text is 10 px: legible.
+    assert small_text([{"name": "wide", "natural": natural, "shown": natural}], read) == []
+    others = [{"name": n, "natural": 100, "shown": 100.0} for n in ("photo", "bare", "no field")]
+    assert small_text(others, read) == ["no field does not say how small its text is"]
+
+
+def _png(words: dict[str, str]) -> bytes:
+    from PIL import PngImagePlugin
+
+    info = PngImagePlugin.PngInfo()
+    for key, value in words.items():
+        info.add_text(key, value)
+    out = io.BytesIO()
+    Image.new("RGB", (100, 50), "white").save(out, format="png", pnginfo=info)
+    return out.getvalue()
+
+
+def test_figure_text_is_legible_at_1280_px(open_page, toc_files: list[str]) -> None:
+    """At a 1280 px window no figure on any page shows text smaller than
+    ``figure_text.LEGIBLE_PX`` (9 px), tick labels included: each figure's PNG
+    names its smallest text, and the page scales the PNG to what it shows."""
+    opener, traffic = open_page
+    problems = []
+    for page_name in toc_files:
+        page = opener(f"{page_name}.html")
+        page.evaluate(OPEN_ALL_JS)
+        wait_for_widgets(page)
+        problems += [f"{page_name}: {p}" for p in small_text(page.evaluate(SHOWN_IMAGES_JS))]
         page.close()
     assert not problems, "\n".join(problems)
 

@@ -235,8 +235,98 @@ def test_figures_carry_their_title_and_description() -> None:
     assert "Panel 2:" in description and "heat map" in description
     text = Image.open(io.BytesIO(figure_text.png(fig))).text
     assert text["Title"] == title and text["Description"] == description
+    assert text["Smallest text"] == f"10 pt at {fig.dpi:g} dpi"
     left.tick_params(labelsize=6.5)  # the smallest text drawn: the left tick labels
     text = Image.open(io.BytesIO(figure_text.png(fig))).text
     assert text["Smallest text"] == f"6.5 pt at {fig.dpi:g} dpi"
     assert figure_text.smallest_text(plt.figure()) is None
     plt.close("all")
+
+
+def test_a_caption_says_what_to_see_and_is_not_drawn() -> None:
+    import io
+
+    from PIL import Image
+
+    from surprise_lib import figure_text
+
+    fig, (left, right) = plt.subplots(1, 2)
+    left.plot([0, 1], [0, 1], label="Teacher")
+    right.plot([0, 1], [1, 0], label="Student")
+    left.set_title("Returns")
+    fig.suptitle("The grid")
+    fig.legend(*left.get_legend_handles_labels(), loc="outside lower center")
+    drawn = {t.get_text() for t in fig.findobj(matplotlib.text.Text)}
+    assert plots.caption is figure_text.caption
+    assert plots.caption(fig, "  The Teacher rises\n while the Student falls. ") is fig
+    assert {t.get_text() for t in fig.findobj(matplotlib.text.Text)} == drawn  # not drawn
+    title, description = figure_text.describe(fig)
+    assert title == "The Teacher rises while the Student falls."  # before the suptitle
+    assert description.startswith("Chart: The Teacher rises while the Student falls. Panel 1")
+    assert description.endswith("Legend of the figure: Teacher.")  # fig.legend, in words
+    assert Image.open(io.BytesIO(figure_text.png(fig))).text["Title"] == title
+
+
+def test_how_large_a_figures_smallest_text_appears() -> None:
+    from surprise_lib import figure_text
+
+    plots.style()  # figures at the book's 90 dpi
+
+    assert figure_text.parse_smallest("7.5 pt at 90 dpi") == (7.5, 90.0)
+    # 10 pt at 90 dpi is 12.5 pixels of the PNG; a 1180-pixel PNG in the 672 px
+    # column shows them at 7.1 px, the size chapter 10's figures had.
+    assert figure_text.shown_px("10 pt at 90 dpi", 1180, 672) == pytest.approx(12.5 * 672 / 1180)
+    assert figure_text.shown_px("8 pt at 72 dpi", 662, 662) == pytest.approx(8.0)
+    for bad in ("10pt", "10 px at 90 dpi", ""):
+        with pytest.raises(ValueError, match="not a Smallest text field"):
+            figure_text.parse_smallest(bad)
+    with pytest.raises(ValueError, match="natural_width"):
+        figure_text.shown_px("10 pt at 90 dpi", 0, 672)
+    wide, narrow = plt.subplots(figsize=(13, 3))[0], plt.subplots(figsize=(6, 3))[0]
+    for fig in (wide, narrow):
+        fig.axes[0].plot([0, 1], [0, 1])  # its only text: the tick labels, not drawn yet
+        fig.axes[0].tick_params(labelsize=10)
+    wide_px = figure_text.png_px(figure_text.png(wide))
+    assert wide_px < figure_text.LEGIBLE_PX < 10 * 90 / 72  # scaled down: too small
+    assert figure_text.png_px(figure_text.png(wide), figure_text.FULL_WIDTH_PX) > wide_px
+    assert figure_text.png_px(figure_text.png(narrow)) == pytest.approx(10 * 90 / 72)
+    assert figure_text.png_px(_blank_png()) is None
+
+
+def _blank_png() -> bytes:
+    import io
+
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.new("RGB", (10, 10)).save(out, format="png")
+    return out.getvalue()
+
+
+def test_the_eta_grids_figures_are_legible_in_the_sliders() -> None:
+    """Chapter 11's sliders show each cell's PNG eta_grid.SHOWN_PX wide, its
+    own width: its text, the heat maps' numbers and ticks included, is at
+    least figure_text.LEGIBLE_PX there, and the PNG says so."""
+    import io
+
+    from PIL import Image
+
+    from surprise_lib import eta_grid, figure_text
+    from surprise_lib.sweeps import eta_grid_values
+
+    experiment = "mountaincar-power"
+    etas_t, etas_s = eta_grid_values(experiment)
+    rows = [
+        {"experiment": experiment, "method": "ours", "variant": f"t={t:g},s={s:g}",
+         "seed": seed, "epoch": epoch, "eta0_teacher": t, "eta0_student": s,
+         "teacher_return": 10.0 * epoch + seed, "student_return": 5.0 * epoch}
+        for t in etas_t[:2] for s in etas_s for seed in (0, 1) for epoch in range(3)
+    ]  # fmt: skip
+    runs = pd.DataFrame(rows)
+    data = eta_grid.png(eta_grid.cell_figure(runs, experiment, (etas_t[0], etas_s[2])))
+    with Image.open(io.BytesIO(data)) as image:
+        field, width = image.text["Smallest text"], image.width
+    assert field.endswith("pt at 72 dpi")  # the widget's resolution, not the figure's
+    assert width == eta_grid.SHOWN_PX  # shown at its own size, not resampled
+    assert figure_text.shown_px(field, width, eta_grid.SHOWN_PX) >= figure_text.LEGIBLE_PX
+    assert figure_text.png_px(eta_grid.png(plt.figure(), colors=None)) is None
