@@ -186,7 +186,7 @@ def live_figure(history: pd.DataFrame, cfg: TeachingConfig, grid: pd.DataFrame) 
     """A live run's curves (solid: the mean over its seeds, with their range
     shaded when there are several), with the grid's nearest cell (dashed, mean
     over its seeds) when ``grid`` holds runs of the same experiment."""
-    fig, ax = plt.subplots(figsize=(8, 3.6))
+    fig, ax = plt.subplots(figsize=(8, 4.2), layout="constrained")
     agents = (
         ("teacher_return", plots.TEACHER, "Teacher"),
         ("student_return", plots.STUDENT, "Student"),
@@ -211,8 +211,8 @@ def live_figure(history: pd.DataFrame, cfg: TeachingConfig, grid: pd.DataFrame) 
             ax.plot(mean.index, mean.values, color=colour, ls="--", lw=1.2, label=label)
     title = f"{cfg.experiment}, η0_T = {cfg.eta0_teacher:g}, η0_S = {cfg.eta0_student:g}"
     ax.set(xlim=(0, cfg.epochs), xlabel="epoch", ylabel="mean episode return", title=title)
-    ax.legend(fontsize="x-small", loc="upper left")
-    fig.tight_layout()
+    # Below the axes at the text's size: scaled to the page, it stays legible.
+    fig.legend(loc="outside lower center", ncols=2)
     return fig
 
 
