@@ -34,16 +34,33 @@ COLUMNS = [
 MAY_DIFFER = ("seed", "eta0_teacher", "eta0_student", "method")
 
 
+def fast_flags(config: TeachingConfig) -> list[str]:
+    """The dotted names of the ``fast`` flags ``config`` sets (the single-run
+    path's hand-written loops, :mod:`surprise_lib.fastmlp`)."""
+    flat = flatten(config.to_dict())
+    return [name for name, value in flat.items() if name.rsplit(".", 1)[-1] == "fast" and value]
+
+
 def check_batchable(configs: list[TeachingConfig]) -> None:
     """Raise ``ValueError`` unless ``configs`` can train as one batch: at least
-    one, no two alike, and differing only in :data:`MAY_DIFFER` (``method``
-    only between ours and surprise)."""
+    one, no two alike, none with a ``fast`` flag set (the stacked engine has
+    no fast path), and differing only in :data:`MAY_DIFFER` (``method`` only
+    between ours and surprise)."""
     if not isinstance(configs, (list, tuple)) or not configs:
         raise ValueError(f"run_batch needs a non-empty list of TeachingConfigs, got {configs!r}")
     for cfg in configs:
         if not isinstance(cfg, TeachingConfig):
             raise TypeError(f"every member must be a TeachingConfig, got {type(cfg).__name__}")
     flat = [flatten(cfg.to_dict()) for cfg in configs]
+    for i, cfg in enumerate(configs):
+        for name in fast_flags(cfg):
+            raise ValueError(
+                f"member {i} of the batch sets {name!r} = true, which the stacked engine "
+                f"ignores: it takes every member's steps in torch "
+                f"(surprise_lib.stacked_updates, surprise_lib.stacked_dynamics), never in "
+                f"surprise_lib.fastmlp, so the batch would record a setting it never used; "
+                f"set {name!r} to false or train the run alone with surprise_lib.teaching.run"
+            )
     for name in flat[0]:
         values = [f[name] for f in flat]
         if name not in MAY_DIFFER and any(v != values[0] for v in values):

@@ -30,7 +30,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from surprise_lib import backends, lifetime, results, runfolder
-from surprise_lib.batch_members import MAY_DIFFER
+from surprise_lib.batch_members import MAY_DIFFER, fast_flags
 from surprise_lib.results import write_atomic
 from surprise_lib.runner import CHECKPOINT, Outcome, RunOptions, execute, inspect
 from surprise_lib.settings import flatten
@@ -267,7 +267,9 @@ def run_batches(
     """:func:`surprise_lib.runner.run_all` for batches of at most ``members`` runs.
 
     Finished runs are skipped and runs of another configuration refused before
-    any batch forms; a run holding a single-run checkpoint finishes alone.
+    any batch forms; a run holding a single-run checkpoint finishes alone, and
+    so does a run with a ``fast`` flag set (``batch_members.fast_flags``),
+    which only the single-run path honours.
     """
     options = options or RunOptions()
     if options.gather:
@@ -280,7 +282,7 @@ def run_batches(
             outcomes.append(Outcome(str(spec.path), "skipped", "already done"))
         elif found.kind == "refused":
             outcomes.append(Outcome(str(spec.path), "failed", found.reason))
-        elif (Path(out) / spec.path / CHECKPOINT).exists():
+        elif (Path(out) / spec.path / CHECKPOINT).exists() or fast_flags(spec.config):
             alone.append(spec)
         else:
             batched.append(spec)

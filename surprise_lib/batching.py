@@ -38,6 +38,7 @@ from surprise_lib.rollout import Batch
 from surprise_lib.stacked import StackedPolicy, StackedValue
 from surprise_lib.stacked_dynamics import StackedDynamics
 from surprise_lib.stacked_updates import (
+    MemberAdam,
     centre,
     clone_students,
     fit_values,
@@ -78,13 +79,9 @@ class BatchLoop:
         self.teacher = StackedPolicy([m.teacher for m in ms])
         self.value_fn = StackedValue([m.value_fn for m in ms])
         s = cfg.teacher
-        self.value_optimizer = torch.optim.Adam(
-            self.value_fn.parameters(), lr=s.value.lr, fused=True
-        )
+        self.value_optimizer = MemberAdam(self.value_fn.parameters(), lr=s.value.lr)
         self.policy_optimizer = (
-            torch.optim.Adam(self.teacher.parameters(), lr=s.ppo.lr, fused=True)
-            if cfg.method == "ppo"
-            else None
+            MemberAdam(self.teacher.parameters(), lr=s.ppo.lr) if cfg.method == "ppo" else None
         )
         self.has_student = cfg.has_student
         if self.has_student:
@@ -93,9 +90,7 @@ class BatchLoop:
             self.teacher_model = StackedDynamics([m.teacher_model for m in ms])
             self.student_model = StackedDynamics([m.student_model for m in ms])
             self.student = StackedPolicy([m.student for m in ms])
-            self.bc_optimizer = torch.optim.Adam(
-                self.student.parameters(), lr=cfg.student.lr, fused=True
-            )
+            self.bc_optimizer = MemberAdam(self.student.parameters(), lr=cfg.student.lr)
         self.eta_student = [m.cfg.eta0_student for m in ms]
         self.student_fitted = False
         self.rows: list[list[dict[str, float]]] = [[] for _ in ms]

@@ -16,7 +16,12 @@ elements of a tensor, which take a scalar path that rounds transcendental
 functions differently. :class:`surprise_lib.batching.BatchLoop` therefore
 always trains one ballast member after the real ones: every real member then
 has two or more members beside it and never holds a tensor's last elements,
-so a run trained alone equals the same run trained beside others.
+so a run trained alone equals the same run trained beside others. That
+holds where the ballast's share of a tensor covers its scalar tail; Adam's
+fused kernel, whose tail is up to 15 numbers, meets tensors with one to six
+numbers per member (output biases, log-stds), which
+:class:`surprise_lib.stacked_updates.MemberAdam` therefore steps member by
+member, each laid out as in a batch of one.
 
 - :class:`StackedMLP`, an MLP per member, built from M ``nn.Sequential``s;
 - :class:`StackedPolicy`, M Gaussian or categorical policies of

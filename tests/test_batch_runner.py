@@ -18,7 +18,7 @@ from surprise_lib.batch_runner import BATCH_CHECKPOINT, group
 from surprise_lib.batching import run_batch
 from surprise_lib.cli import main
 from surprise_lib.results import ResultsError
-from surprise_lib.sweeps import RunSpec, load_sweep
+from surprise_lib.sweeps import RunSpec, Sweep, load_sweep
 from surprise_lib.teaching import TeachingConfig
 
 torch.set_num_threads(1)
@@ -126,3 +126,20 @@ def test_batches_are_formed_from_runs_that_may_share_one() -> None:
         for s in range(10)
     ]
     assert [len(j.specs) for j in group(cheetahs, members=16)] == [4, 4, 2]
+
+
+def test_a_run_with_a_fast_flag_trains_alone_in_a_batched_sweep(tmp_path) -> None:
+    """The stacked engine refuses fast flags; the batched runner sends such runs
+    down the single-run path, which honours them, instead of failing them."""
+    from surprise_lib.batch_members import fast_flags
+    from surprise_lib.batch_runner import run_batches
+
+    fast = Sweep("f", ("mountaincar",), ("trpo",), seeds=(0, 1),
+                 base={"epochs": 1, "batch_size": 200, "num_envs": 2,
+                       "teacher.value.fast": True})  # fmt: skip
+    specs = fast.runs()
+    assert fast_flags(specs[0].config) == ["teacher.value.fast"]
+    outcomes = run_batches(specs, tmp_path, members=2)
+    assert [o.status for o in outcomes] == ["done", "done"]
+    for spec in specs:
+        assert "batch" not in results.read_manifest(tmp_path / spec.path)

@@ -7,11 +7,12 @@ import pandas as pd
 import pytest
 import torch
 
+from surprise_lib.batch_members import MAY_DIFFER
 from surprise_lib.batching import BatchLoop, check_batchable, run_batch
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy
 from surprise_lib.settings import nest
 from surprise_lib.stacked import StackedPolicy, flat_grad, tanh
-from surprise_lib.stacked_updates import conjugate_gradients, fisher_product
+from surprise_lib.stacked_updates import MemberAdam, conjugate_gradients, fisher_product
 from surprise_lib.teaching import COLUMNS, TeachingConfig, run
 from surprise_lib.trpo import conjugate_gradient
 
@@ -26,30 +27,93 @@ def without_wall_time(history: pd.DataFrame) -> pd.DataFrame:
     return history.drop(columns="wall_time_s")
 
 
+def beside_others(experiment: str, **cfg) -> list[TeachingConfig]:
+    """``small(experiment, seed=5)`` in the third slot of nine members that
+    differ from it and from one another in every field of ``MAY_DIFFER``.
+
+    Nine, with the ballast ten: enough that real members sit both in the
+    vector blocks and in the scalar tail of the stacked tensors that hold
+    only a few numbers per member (a value head's bias holds one), where a
+    kernel that rounds its tail otherwise would tie a member to its slot.
+    """
+    return [
+        small(experiment, seed=1, **cfg),
+        small(experiment, seed=5, method="surprise", **cfg),
+        small(experiment, seed=5, **cfg),
+        small(experiment, seed=5, eta0_student=0.2, **cfg),
+        small(experiment, seed=5, eta0_teacher=0.03, **cfg),
+        small(experiment, seed=2, method="surprise", eta0_teacher=0.0, **cfg),
+        small(experiment, seed=3, eta0_teacher=0.0, eta0_student=0.0, **cfg),
+        small(experiment, seed=4, eta0_teacher=0.05, eta0_student=0.05, **cfg),
+        small(experiment, seed=6, method="surprise", eta0_teacher=0.01, **cfg),
+    ]
+
+
+def trained(configs: list[TeachingConfig]) -> BatchLoop:
+    """A batch trained for its epochs with one torch thread, as run_batch trains it."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        loop = BatchLoop(configs)
+        for _ in range(configs[0].epochs):
+            loop.epoch()
+        return loop
+    finally:
+        torch.set_num_threads(threads)
+
+
+def member_state(loop: BatchLoop, m: int) -> dict[str, torch.Tensor]:
+    """Member ``m``'s slice of every stacked network, buffer and Adam moment:
+    all the next epoch would read of it besides its samplers."""
+    count, state = len(loop.members), {}
+    names = ("teacher", "value_fn", "student", "teacher_model", "student_model")
+    for name in (n for n in names if getattr(loop, n, None) is not None):
+        for key, value in getattr(loop, name).state_dict().items():
+            if torch.is_tensor(value) and value.dim() and value.shape[0] == count:
+                state[f"{name}.{key}"] = value[m]
+    names = ("value_optimizer", "policy_optimizer", "bc_optimizer")
+    for name in (n for n in names if getattr(loop, n, None) is not None):
+        for i, moments in getattr(loop, name).state_dict()["state"].items():
+            for key, value in moments.items():
+                if value.dim():
+                    state[f"{name}.{i}.{key}"] = value[m]
+    return state
+
+
+def assert_trains_alone_as_beside_others(configs: list[TeachingConfig], checked) -> None:
+    """Each member in ``checked`` ends the batch with the history and the
+    weights and moments, bit for bit, that it ends with trained alone."""
+    varied = {name for name in MAY_DIFFER if len({getattr(c, name) for c in configs}) > 1}
+    assert varied == set(MAY_DIFFER)
+    batch = trained(configs)
+    histories = batch.histories()
+    for m in checked:
+        alone = trained([configs[m]])
+        pd.testing.assert_frame_equal(
+            without_wall_time(alone.histories()[0]),
+            without_wall_time(histories[m]),
+            obj=f"member {m}'s history",
+        )
+        mine, beside = member_state(alone, 0), member_state(batch, m)
+        assert mine.keys() == beside.keys()
+        differ = [name for name in mine if not torch.equal(mine[name], beside[name])]
+        assert not differ, f"member {m} trained alone and beside others differs in {differ}"
+    assert list(histories[0].columns) == COLUMNS
+    # The members really differ from one another.
+    for a, b in zip(histories, histories[1:], strict=False):
+        assert not without_wall_time(a).equals(without_wall_time(b))
+
+
 @pytest.mark.parametrize("experiment", ["mountaincar-power", "cartpole-polemass"])
 def test_a_member_trains_alone_as_beside_others(experiment):
-    alone = run_batch([small(experiment, seed=5)], progress=False)[0]
-    others = [
-        small(experiment, seed=1),
-        small(experiment, seed=5),
-        small(experiment, seed=5, method="surprise"),
-        small(experiment, seed=2, eta0_student=0.2, eta0_teacher=0.03),
-    ]
-    batch = run_batch(others, progress=False)
-    pd.testing.assert_frame_equal(without_wall_time(alone), without_wall_time(batch[1]))
-    assert list(alone.columns) == COLUMNS
-    # The members really differ from one another.
-    assert not without_wall_time(batch[0]).equals(without_wall_time(batch[1]))
-    assert not without_wall_time(batch[1]).equals(without_wall_time(batch[2]))
+    # Members 1 (surprise), 2 (the defaults) and 4 (another eta0_T): slots that a
+    # batch of ten puts in the fused Adam's vector blocks and a run alone in its tail.
+    assert_trains_alone_as_beside_others(beside_others(experiment), checked=(1, 2, 4))
 
 
 def test_a_halfcheetah_member_trains_alone_as_beside_others():
-    cfg = {"epochs": 2, "batch_size": 100, "num_envs": 2}
-    alone = run_batch([small("halfcheetah-headangle", seed=5, **cfg)], progress=False)[0]
-    batch = run_batch(
-        [small("halfcheetah-headangle", seed=s, **cfg) for s in (3, 5)], progress=False
-    )
-    pd.testing.assert_frame_equal(without_wall_time(alone), without_wall_time(batch[1]))
+    configs = beside_others("halfcheetah-headangle", epochs=2, batch_size=100, num_envs=2)
+    assert_trains_alone_as_beside_others(configs, checked=(1, 2, 4))
 
 
 @pytest.mark.parametrize("method", ["trpo", "ppo"])
@@ -106,6 +170,58 @@ def test_bad_batches_are_refused_with_the_field_named():
         check_batchable([small("mountaincar", seed=2), small("mountaincar", seed=2)])
     with pytest.raises(TypeError, match="TeachingConfig"):
         check_batchable([small("mountaincar"), {"seed": 1}])
+
+
+@pytest.mark.parametrize(
+    "flag", ["teacher.value.fast", "student.fast", "dynamics.fast", "teacher.trpo.fast"]
+)
+def test_fast_flags_are_refused_since_the_stacked_engine_has_no_fast_path(flag):
+    def config(seed: int, **flags: bool) -> TeachingConfig:
+        return TeachingConfig.from_dict(
+            nest({**SMALL, "experiment": "mountaincar", "seed": seed, **flags})
+        )
+
+    why = (
+        rf"member 1 of the batch sets '{flag}' = true, which the stacked engine ignores.*never used"
+    )
+    with pytest.raises(ValueError, match=why):
+        check_batchable([config(0), config(1, **{flag: True})])
+    with pytest.raises(ValueError, match=f"'{flag}'.*never used"):
+        run_batch([config(0, **{flag: True})], progress=False)
+    check_batchable([config(0), config(1, **{flag: False})])
+
+
+def test_ppo_fast_is_refused_too():
+    data = {**SMALL, "experiment": "mountaincar", "method": "ppo", "teacher.ppo.fast": True}
+    with pytest.raises(ValueError, match="'teacher.ppo.fast' = true.*never used"):
+        check_batchable([TeachingConfig.from_dict(nest(data))])
+
+
+@pytest.mark.parametrize("per_member", [(1,), (2,), (3,), (6,), (17,), (4, 4), (2, 8)])
+def test_member_adam_steps_every_member_as_in_a_batch_of_one(per_member):
+    # A batch of one: the member and its ballast twin, stepped by torch's fused Adam.
+    torch.manual_seed(3)
+    members, steps = 37, 6
+    start = torch.randn(members, *per_member)
+    grads = [torch.randn(members, *per_member) * 10.0**-i for i in range(steps)]
+    stacked = torch.nn.Parameter(start.clone())
+    optimizer = MemberAdam([stacked], lr=1e-2)
+    for g in grads:
+        stacked.grad = g.clone()
+        optimizer.step()
+    moments = optimizer.state_dict()["state"][0]
+    for m in range(members):
+        alone = torch.nn.Parameter(torch.stack([start[m], torch.zeros(per_member)]))
+        reference = torch.optim.Adam([alone], lr=1e-2, fused=True)
+        for g in grads:
+            alone.grad = torch.stack([g[m], torch.zeros(per_member)])
+            reference.step()
+        expected = reference.state_dict()["state"][0]
+        assert torch.equal(stacked[m], alone[0]), f"member {m}"
+        for key in ("exp_avg", "exp_avg_sq"):
+            assert torch.equal(moments[key][m], expected[key][0]), f"member {m}'s {key}"
+        assert moments["step"].dtype == expected["step"].dtype
+        assert moments["step"] == expected["step"] == steps
 
 
 def test_member_policies_are_single_run_modules_with_the_trained_weights():
