@@ -54,6 +54,7 @@ __all__ = [
     "PlanTest",
     "Standing",
     "boundaries",
+    "last_look",
     "level",
     "look",
     "missing_seeds",
@@ -264,6 +265,17 @@ def look(plan: Plan, table: pd.DataFrame, rule: str = "amended") -> pd.DataFrame
     and decision (one of :data:`surprise_lib.stats.VERDICTS`, or "continue"
     while an undecided test has stages left). ``rule``: see :meth:`Plan.rule`."""
     stage, n = stopping_stage(plan, table, rule)
+    return pd.DataFrame([_look_at(plan, test, table, stage, n, rule) for test in plan.tests])
+
+
+def last_look(plan: Plan, table: pd.DataFrame, rule: str = "amended") -> pd.DataFrame:
+    """Each test of ``plan`` at its last complete stage in ``table``, whether or
+    not the plan stopped earlier: seeds run past the stopping look change no
+    verdict, but this says whether the verdict held with them (the columns of
+    :func:`look`)."""
+    done = _complete_stages(plan, table)
+    stage = done[-1] if done else 0
+    n = plan.stages[stage - 1] if stage else 0
     return pd.DataFrame([_look_at(plan, test, table, stage, n, rule) for test in plan.tests])
 
 

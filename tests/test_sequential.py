@@ -277,3 +277,16 @@ def test_the_first_rule_plans_are_those_of_the_registration_commit() -> None:
             ).stdout  # fmt: skip
             names.add(tomllib.loads(text)["name"])
     assert names == FIRST_RULE_PLANS
+
+
+def test_last_look_reads_the_seeds_past_the_stopping_look() -> None:
+    """A plan that stopped at stage 1 is still read at stage 2 by last_look."""
+    from surprise_lib.sequential import last_look
+
+    plan = _plan(direction="greater")
+    rng = np.random.default_rng(0)
+    far = _table(list(100 + rng.standard_normal(10)), list(rng.standard_normal(10)))
+    assert look(plan, far).iloc[0].stage == 1
+    row = last_look(plan, far).iloc[0]
+    assert (row.stage, row.n_a, row.decision) == (2, 10, "reproduced")
+    assert last_look(plan, far.iloc[:0]).iloc[0].decision == "continue"
