@@ -177,7 +177,7 @@ def version_table(check: pd.DataFrame) -> pd.DataFrame:
     """A :func:`version_check` (or :func:`batching_check`, :func:`cpu_check`)
     as a page shows it, narrow enough for the text column: per experiment,
     method and agent, the seeds of (a) and (b), the mean ± standard deviation
-    of each, the two p-values, ``detectable ±`` (the difference of the means
+    of each, the two p-values in one column, ``detectable ±`` (the difference of the means
     the check finds with 80 % power: a true difference of this size, either
     way, escapes the t-test one time in five) and ``same`` (the difference
     of the means is left to the reader: with it the table is wider than the
@@ -193,10 +193,10 @@ def version_table(check: pd.DataFrame) -> pd.DataFrame:
         "experiment": r.experiment, "method": r.method, "who": r.who,
         "seeds (a / b)": f"{r.n_a}\u00a0/\u00a0{r.n_b}",
         "a": spread(r.mean_a, r.sd_a), "b": spread(r.mean_b, r.sd_b),
-        "p (Welch)": p(r.p_welch), "p (KS)": p(r.p_ks),
+        "p (Welch / KS)": f"{p(r.p_welch)}\u00a0/ {p(r.p_ks)}",
         "detectable ±": f"{r.detectable:.1f}", "same": r.same,
     } for r in check.itertuples()]  # fmt: skip
-    columns = ["seeds (a / b)", "a", "b", "p (Welch)", "p (KS)", "detectable ±", "same"]
+    columns = ["seeds (a / b)", "a", "b", "p (Welch / KS)", "detectable ±", "same"]
     index = ["experiment", "method", "who"]
     return pd.DataFrame(rows, columns=index + columns).set_index(index)
 
@@ -212,7 +212,7 @@ def version_figure(
     from surprise_lib.plots import METHOD_COLOURS, METHOD_NAMES
 
     fig, axes = plt.subplots(
-        len(experiments), 2, figsize=(9, 3.2 * len(experiments)), squeeze=False
+        len(experiments), 2, figsize=(8.4, 3.2 * len(experiments)), squeeze=False
     )
     for row, experiment in zip(axes, experiments, strict=True):
         runs = table[(table.experiment == experiment) & table.variant.isin(variants)]
@@ -227,7 +227,7 @@ def version_figure(
                     ax.plot(mean.index, mean.values, style, color=METHOD_COLOURS.get(method),
                             label=name)  # fmt: skip
             ax.set(title=f"{experiment}: {who}", xlabel="epoch", ylabel="mean return")
-            ax.legend(fontsize="small")
+            ax.legend()
     fig.suptitle(f"Mean return per epoch: {labels[1]} against {labels[0]}")
     fig.tight_layout()
     return fig

@@ -79,11 +79,15 @@ def test_version_table_shows_a_check_in_few_columns():
     check = version_check(fake_runs(30.0), ("cartpole-xlimit",))
     shown = version_table(check)
     assert shown.index.names == ["experiment", "method", "who"]
-    columns = ["seeds (a / b)", "a", "b", "p (Welch)", "p (KS)", "detectable ±", "same"]
+    columns = ["seeds (a / b)", "a", "b", "p (Welch / KS)", "detectable ±", "same"]
     assert list(shown.columns) == columns
     row = shown.loc[("cartpole-xlimit", "ours", "Teacher")]
     assert row["seeds (a / b)"] == "10\u00a0/\u00a010" and "\u00a0± " in row["a"]
-    assert row["a"].startswith("100.4") and row["p (Welch)"] == "< 0.001" and not row["same"]
+    assert (
+        row["a"].startswith("100.4")
+        and row["p (Welch / KS)"].startswith("< 0.001")
+        and not row["same"]
+    )
     assert row["detectable ±"] == f"{check.detectable.iloc[0]:.1f}"
     assert version_table(version_check(fake_runs(0.0), ("mountaincar",))).empty
 
