@@ -72,11 +72,8 @@ KINDS = ("difference", "equivalence")
 #: ``registered`` rule. The plans added later were registered under the
 #: amended rule, which is then their rule as registered too.
 FIRST_RULE_PLANS = frozenset({
-    "plan-cartpole-polemass",
-    "plan-halfcheetah-eta",
-    "plan-halfcheetah-headangle",
-    "plan-mountaincar",
-    "plan-mountaincar-power",
+    "plan-cartpole-polemass", "plan-halfcheetah-eta", "plan-halfcheetah-headangle",
+    "plan-mountaincar", "plan-mountaincar-power",
 })  # fmt: skip
 DIRECTIONS = ("greater", "less")
 
