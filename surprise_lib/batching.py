@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
-from torch.distributions import kl_divergence
 
 from surprise_lib import checks
 from surprise_lib.batch_members import (
@@ -45,7 +44,7 @@ from surprise_lib.stacked_updates import (
     ppo_steps,
     trpo_steps,
 )
-from surprise_lib.surprise import surprise_weight
+from surprise_lib.surprise import shaped_reward, surprise_weight
 from surprise_lib.training import train
 
 
@@ -143,9 +142,9 @@ class BatchLoop:
         return row
 
     def _shaped_reward(self, batches: list[Batch], rows: list[dict]) -> torch.Tensor:
-        """Fit the Teachers' models; the (M, T*N) shaped rewards."""
+        """Fit the Teachers' models; the (M, T*N) shaped rewards
+        (:func:`surprise_lib.surprise.shaped_reward`, for M members at once)."""
         obs, env_act, next_obs = (_stack(batches, n) for n in ("obs", "env_act", "next_obs"))
-        reward = _stack(batches, "reward")
         self.teacher_model.fit(obs, env_act, next_obs)
         cfgs = [m.cfg for m in self.members]
         eta_t = [
@@ -153,21 +152,21 @@ class BatchLoop:
             for c, b in zip(cfgs, batches, strict=True)
         ]
         # Before the Students' models have seen any data their KL is noise: leave it out.
-        eta_s = self.eta_student if self.student_fitted else [0.0] * len(cfgs)
-        with torch.no_grad():
-            obs_t, act_t = self.teacher_model.encode(obs, env_act)
-            p_teacher = self.teacher_model.distribution(obs_t, act_t)
-            surprise_t = -p_teacher.log_prob(next_obs)
-            shaped = reward + torch.tensor(eta_t).unsqueeze(1) * surprise_t
-            surprise_s = None
-            if self.student_fitted:
-                p_student = self.student_model.distribution(obs_t, act_t)
-                surprise_s = self._student_surprise(p_teacher, p_student)
-                shaped = shaped - torch.tensor(eta_s).unsqueeze(1) * surprise_s
-        intrinsic = shaped - reward
+        fitted = self.student_fitted
+        shaped = shaped_reward(
+            self.teacher_model,
+            self.student_model if fitted else None,
+            obs, env_act, next_obs, _stack(batches, "reward"),
+            eta_teacher=eta_t,
+            eta_student=self.eta_student if fitted else [0.0] * len(cfgs),
+            n_samples=self.settings.kl_samples,
+            generators=[m.kl_generator for m in self.members],
+        )  # fmt: skip
+        surprise_s = shaped.student_surprise
+        intrinsic = shaped.intrinsic
         for m, row in enumerate(rows):
             row.update(
-                teacher_surprise=surprise_t[m].mean().item(),
+                teacher_surprise=shaped.teacher_surprise[m].mean().item(),
                 student_surprise=surprise_s[m].mean().item()
                 if surprise_s is not None
                 else float("nan"),
@@ -175,20 +174,7 @@ class BatchLoop:
                 eta_student=self.eta_student[m],
                 intrinsic_reward=intrinsic[m].mean().item(),
             )
-        return shaped
-
-    def _student_surprise(self, p_teacher, p_student) -> torch.Tensor:
-        """KL(P_T || P_S) per transition, exact or by each member's own samples."""
-        k = self.settings.kl_samples
-        if k is None:
-            return kl_divergence(p_teacher, p_student)
-        mean, std = p_teacher.base_dist.loc, p_teacher.base_dist.scale
-        noise = torch.stack(
-            [torch.randn((k, *mean.shape[1:]), generator=m.kl_generator) for m in self.members],
-            dim=1,
-        )
-        x = mean + std * noise  # (k, M, N, obs_dim)
-        return (p_teacher.log_prob(x) - p_student.log_prob(x)).mean(dim=0)
+        return shaped.reward
 
     def _update_teacher(self, batches, obs, act, rewards) -> list[dict[str, float]]:
         """GAE, one TRPO (or PPO) step and the value fit for every Teacher."""

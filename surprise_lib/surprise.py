@@ -18,6 +18,7 @@ gradient attached: they are rewards, not losses.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -78,11 +79,26 @@ def _check_n_samples(n_samples: int | None) -> None:
         raise ValueError(f"n_samples must be None (exact KL) or an integer >= 1, got {n_samples!r}")
 
 
-def _kl(p_teacher: Independent, p_student: Independent, n_samples: int | None) -> torch.Tensor:
-    """The exact KL of two diagonal Gaussians, or its k-sample estimate."""
+def _kl(
+    p_teacher: Independent,
+    p_student: Independent,
+    n_samples: int | None,
+    generators: Sequence[torch.Generator] | None = None,
+) -> torch.Tensor:
+    """The exact KL of two diagonal Gaussians, or its k-sample estimate.
+
+    For models of M stacked members (batch shape (M, N)), ``generators`` gives
+    each member its own stream for the k samples, so that a member's estimate
+    never depends on its batch-mates."""
     if n_samples is None:
         return kl_divergence(p_teacher, p_student)
-    x = p_teacher.sample((int(n_samples),))  # (k, N, obs_dim)
+    if generators is None:
+        x = p_teacher.sample((int(n_samples),))  # (k, N, obs_dim)
+    else:
+        mean, std = p_teacher.base_dist.loc, p_teacher.base_dist.scale
+        shape = (int(n_samples), *mean.shape[1:])
+        noise = torch.stack([torch.randn(shape, generator=g) for g in generators], dim=1)
+        x = mean + std * noise  # (k, M, N, obs_dim)
     return (p_teacher.log_prob(x) - p_student.log_prob(x)).mean(dim=0)
 
 
@@ -116,7 +132,8 @@ def surprise_weight(eta0: float, extrinsic_rewards: Any, *, absolute: bool = Fal
 
 
 class ShapedReward(NamedTuple):
-    """The Teacher's reward and its parts, each (N,) with no gradient."""
+    """The Teacher's reward and its parts, each (N,) (or (M, N) for M stacked
+    members) with no gradient."""
 
     reward: torch.Tensor
     """``r_e + eta_T * teacher_surprise - eta_S * student_surprise``"""
@@ -134,43 +151,58 @@ class ShapedReward(NamedTuple):
 
 
 def shaped_reward(
-    teacher: GaussianDynamics,
-    student: GaussianDynamics | None,
+    teacher: Any,
+    student: Any | None,
     obs: Any,
     act: Any,
     next_obs: Any,
     extrinsic_rewards: Any,
     *,
-    eta_teacher: float,
-    eta_student: float,
+    eta_teacher: float | Sequence[float],
+    eta_student: float | Sequence[float],
     n_samples: int | None = None,
+    generators: Sequence[torch.Generator] | None = None,
 ) -> ShapedReward:
     """The Teacher's reward ``r_e + eta_T * teacher surprise - eta_S * student surprise``.
+
+    The paper's equation, for one run or for M runs at once:
+
+    - one run: ``teacher`` and ``student`` are
+      :class:`~surprise_lib.dynamics.GaussianDynamics`, the batch is N
+      transitions (``obs`` (N, obs_dim), ``extrinsic_rewards`` (N,)) and each
+      weight is a number;
+    - M stacked runs (the engine, :mod:`surprise_lib.batching`): the models are
+      :class:`~surprise_lib.stacked_dynamics.StackedDynamics`, every input has a
+      leading member axis (``obs`` (M, N, obs_dim), ``extrinsic_rewards``
+      (M, N)) and each weight is a sequence of M numbers.
 
     Args:
         teacher, student: the two dynamics models. ``student`` may be ``None``
             when ``eta_student`` is 0: the surprise-maximisation baseline, or
             the first epoch, before the Student's model has seen any data.
-        obs, act, next_obs: the Teacher's batch of N transitions.
-        extrinsic_rewards: (N,) environment rewards of those transitions.
+        obs, act, next_obs: the Teacher's transitions.
+        extrinsic_rewards: the environment's rewards of those transitions.
         eta_teacher, eta_student: the weights, usually from :func:`surprise_weight`.
         n_samples: passed to :func:`student_surprise` (``None``: exact KL).
+        generators: M generators, one per stacked member, for the samples of
+            ``n_samples`` (one run draws from torch's global generator).
 
-    Returns a :class:`ShapedReward`: ``.reward`` (N,) and the two surprises.
+    Returns a :class:`ShapedReward`: ``.reward`` and the two surprises.
 
     Raises:
         ValueError: for negative weights, rewards of the wrong shape, a missing
             Student with a non-zero weight, or models over different spaces.
     """
-    eta_teacher = checks.non_negative("eta_teacher", eta_teacher)
-    eta_student = checks.non_negative("eta_student", eta_student)
+    stacked = not isinstance(teacher, GaussianDynamics)
+    eta_t = _weights("eta_teacher", eta_teacher, stacked)
+    eta_s = _weights("eta_student", eta_student, stacked)
     r_e = torch.as_tensor(
         np.asarray(extrinsic_rewards)
         if not torch.is_tensor(extrinsic_rewards)
         else extrinsic_rewards,
         dtype=torch.float32,
     )
-    if student is None and eta_student != 0.0:
+    if student is None and bool(torch.as_tensor(eta_s).ne(0).any()):
         raise ValueError("student is None but eta_student is not 0; pass the Student's model")
     if student is not None:
         _check_same_spaces(teacher, student)
@@ -178,20 +210,44 @@ def shaped_reward(
     with torch.no_grad():
         # One forward pass of the Teacher's model serves both surprises.
         p_teacher = teacher(obs, act)
-        n = p_teacher.batch_shape[0]
-        surprise_t = -p_teacher.log_prob(
-            transitions.observations("next_obs", next_obs, teacher.obs_dim, n)
-        )
+        surprise_t = -p_teacher.log_prob(_next_observations(teacher, next_obs, p_teacher))
         if r_e.shape != surprise_t.shape:
-            raise ValueError(f"extrinsic_rewards must have shape ({n},), got {tuple(r_e.shape)}")
+            raise ValueError(
+                f"extrinsic_rewards must have shape {tuple(surprise_t.shape)}, "
+                f"got {tuple(r_e.shape)}"
+            )
         if not torch.isfinite(r_e).all():
             raise ValueError("extrinsic_rewards contains NaN or inf")
-        reward = r_e + eta_teacher * surprise_t
+        reward = r_e + eta_t * surprise_t
         surprise_s = None
         if student is not None:
-            surprise_s = _kl(p_teacher, student(obs, act), n_samples)
-            reward = reward - eta_student * surprise_s
+            surprise_s = _kl(p_teacher, student(obs, act), n_samples, generators)
+            reward = reward - eta_s * surprise_s
     return ShapedReward(reward, r_e, surprise_t, surprise_s)
+
+
+def _weights(name: str, value: Any, stacked: bool) -> float | torch.Tensor:
+    """A weight as one number (one run) or as an (M, 1) column (M stacked runs)."""
+    if not stacked:
+        return checks.non_negative(name, value)
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        raise ValueError(f"{name} must hold one weight per stacked member, got {value!r}")
+    values = [checks.non_negative(f"{name}[{i}]", v) for i, v in enumerate(value)]
+    return torch.tensor(values).unsqueeze(1)
+
+
+def _next_observations(teacher: Any, next_obs: Any, p_teacher: Independent) -> torch.Tensor:
+    """``next_obs`` checked against the batch the Teacher's model predicted."""
+    if isinstance(teacher, GaussianDynamics):
+        return transitions.observations(
+            "next_obs", next_obs, teacher.obs_dim, p_teacher.batch_shape[0]
+        )
+    t = transitions.as_float_tensor("next_obs", next_obs)
+    expected = (*p_teacher.batch_shape, teacher.obs_dim)
+    if tuple(t.shape) != expected:
+        raise ValueError(f"next_obs must have shape {expected}, got {tuple(t.shape)}")
+    transitions.check_finite("next_obs", t)
+    return t
 
 
 def _check_same_spaces(teacher: GaussianDynamics, student: GaussianDynamics) -> None:

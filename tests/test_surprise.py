@@ -280,3 +280,45 @@ def test_shaped_reward_bad_input(teacher, student):
         surprise.shaped_reward(teacher, GaussianDynamics(2, 3), obs, act, next_obs, r_e, **kw)
     with pytest.raises(ValueError, match=r"extrinsic_rewards must have shape \(16,\)"):
         surprise.shaped_reward(teacher, student, obs, act, next_obs, r_e[:5], **kw)
+
+
+def test_shaped_reward_of_stacked_members_is_each_members_own():
+    """The engine's form, M stacked models with (M, N) inputs and M weights,
+    gives each member the reward its own model gives it alone (rel. 1e-5: the
+    stacked layers multiply through ``baddbmm``, a lone model through plain
+    GEMM, which round differently at about 1e-7)."""
+    from surprise_lib.stacked_dynamics import StackedDynamics
+
+    teachers = [GaussianDynamics(2, 1, SMALL, seed=s) for s in (3, 4, 5)]
+    students = [GaussianDynamics(2, 1, SMALL, seed=s) for s in (6, 7, 8)]
+    stacked_t, stacked_s = StackedDynamics(teachers), StackedDynamics(students)
+    data = [batch(64, seed=20 + m) for m in range(3)]
+    obs, act, next_obs = (torch.stack([d[i] for d in data]) for i in range(3))
+    r_e = torch.zeros(3, 64)
+    r_e[:, ::7] = 1.0
+    eta_t, eta_s = [0.01, 0.0, 0.2], [0.05, 0.3, 0.0]
+    r = surprise.shaped_reward(
+        stacked_t, stacked_s, obs, act, next_obs, r_e, eta_teacher=eta_t, eta_student=eta_s
+    )
+    assert r.reward.shape == (3, 64)
+    for m in range(3):
+        alone = surprise.shaped_reward(
+            teachers[m], students[m], *data[m], r_e[m],
+            eta_teacher=eta_t[m], eta_student=eta_s[m],
+        )  # fmt: skip
+        torch.testing.assert_close(r.reward[m], alone.reward, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(r.student_surprise[m], alone.student_surprise)
+    with pytest.raises(ValueError, match="one weight per stacked member"):
+        surprise.shaped_reward(
+            stacked_t, stacked_s, obs, act, next_obs, r_e, eta_teacher=0.1, eta_student=eta_s
+        )
+    with pytest.raises(ValueError, match=r"eta_student\[1\]"):
+        surprise.shaped_reward(
+            stacked_t, stacked_s, obs, act, next_obs, r_e,
+            eta_teacher=eta_t, eta_student=[0.1, -0.2, 0.0],
+        )  # fmt: skip
+    with pytest.raises(ValueError, match=r"next_obs must have shape \(3, 64, 2\)"):
+        surprise.shaped_reward(
+            stacked_t, stacked_s, obs, act, next_obs[:, :10], r_e,
+            eta_teacher=eta_t, eta_student=eta_s,
+        )  # fmt: skip
