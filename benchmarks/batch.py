@@ -1,14 +1,17 @@
 """Per-member speed of batched training against a run alone, and peak memory.
 
 For each task, every case runs in its own child process (one torch thread,
-one BLAS thread) so that its peak resident memory is its own: a run alone on
-today's single-run path (``teaching.run``'s loop), then batches of 1, 4, 16
-and 32 members of ``teaching.run_batch``'s loop (members differ in seed; a
-quarter are surprise maximisers). Each child trains ``--warmup`` epochs, then
-times ``--epochs`` more. The cases run in turn, ``--rounds`` times, and the
+one BLAS thread) so that its peak resident memory is its own: a run on the
+chapters' single-run loop (``TeachingLoop``, which ``teaching.run`` trained
+before the one engine), the engine alone without its ballast member (an
+interactive ``run(cfg, ballast=False)``), then batches of 1, 4, 16 and 32
+members of the engine with its ballast (a batch of one is ``run(cfg)`` as the
+runner trains it; members differ in seed; a quarter are surprise
+maximisers). Each child trains ``--warmup`` epochs, then times ``--epochs``
+more. The cases run in turn, ``--rounds`` times, and the
 median of the rounds is reported, so that a machine whose load changes meets
-every case alike. The ratio is the single run's seconds per epoch over the
-batch's seconds per epoch per member: how many times faster each member trains.
+every case alike. The ratio is the single-run loop's seconds per epoch over the
+case's seconds per epoch per member: how many times faster each member trains.
 
 Run: ``.venv/bin/python benchmarks/batch.py --task mountaincar cartpole``
 (``--task halfcheetah`` takes several minutes per round).
@@ -38,7 +41,12 @@ members, warmup, epochs = (int(a) for a in sys.argv[2:5])
 def config(seed):
     method = "surprise" if seed % 4 == 3 else "ours"
     return TeachingConfig(experiment=experiment, seed=seed, method=method)
-loop = TeachingLoop(config(0)) if members == 0 else BatchLoop([config(s) for s in range(members)])
+if members == 0:
+    loop = TeachingLoop(config(0))
+elif members < 0:
+    loop = BatchLoop([config(0)], ballast=False)
+else:
+    loop = BatchLoop([config(s) for s in range(members)])
 for _ in range(warmup):
     loop.epoch()
 start = time.perf_counter()
@@ -67,7 +75,7 @@ def main() -> None:
     args = parser.parse_args()
     for task in args.task:
         experiment = EXPERIMENTS[task]
-        cases = [0, *args.members]
+        cases = [0, -1, *args.members]
         times: dict[int, list[float]] = {m: [] for m in cases}
         peaks: dict[int, float] = {m: 0.0 for m in cases}
         for _ in range(args.rounds):
@@ -79,7 +87,7 @@ def main() -> None:
         print(f"\n{experiment}: seconds per epoch per member (median of {args.rounds} rounds)")
         print(f"{'case':>18} {'s/epoch':>9} {'speed-up':>9} {'peak GiB':>9}")
         for m in cases:
-            label = "run alone" if m == 0 else f"batch of {m}"
+            label = {0: "single-run loop", -1: "alone, no ballast"}.get(m, f"batch of {m}")
             median = statistics.median(times[m])
             print(f"{label:>18} {median:9.3f} {alone / median:8.2f}x {peaks[m]:9.2f}")
 

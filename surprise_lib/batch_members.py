@@ -34,33 +34,16 @@ COLUMNS = [
 MAY_DIFFER = ("seed", "eta0_teacher", "eta0_student", "method")
 
 
-def fast_flags(config: TeachingConfig) -> list[str]:
-    """The dotted names of the ``fast`` flags ``config`` sets (the single-run
-    path's hand-written loops, :mod:`surprise_lib.fastmlp`)."""
-    flat = flatten(config.to_dict())
-    return [name for name, value in flat.items() if name.rsplit(".", 1)[-1] == "fast" and value]
-
-
 def check_batchable(configs: list[TeachingConfig]) -> None:
     """Raise ``ValueError`` unless ``configs`` can train as one batch: at least
-    one, no two alike, none with a ``fast`` flag set (the stacked engine has
-    no fast path), and differing only in :data:`MAY_DIFFER` (``method`` only
-    between ours and surprise)."""
+    one, no two alike, and differing only in :data:`MAY_DIFFER` (``method``
+    only between ours and surprise)."""
     if not isinstance(configs, (list, tuple)) or not configs:
         raise ValueError(f"run_batch needs a non-empty list of TeachingConfigs, got {configs!r}")
     for cfg in configs:
         if not isinstance(cfg, TeachingConfig):
             raise TypeError(f"every member must be a TeachingConfig, got {type(cfg).__name__}")
     flat = [flatten(cfg.to_dict()) for cfg in configs]
-    for i, cfg in enumerate(configs):
-        for name in fast_flags(cfg):
-            raise ValueError(
-                f"member {i} of the batch sets {name!r} = true, which the stacked engine "
-                f"ignores: it takes every member's steps in torch "
-                f"(surprise_lib.stacked_updates, surprise_lib.stacked_dynamics), never in "
-                f"surprise_lib.fastmlp, so the batch would record a setting it never used; "
-                f"set {name!r} to false or train the run alone with surprise_lib.teaching.run"
-            )
     for name in flat[0]:
         values = [f[name] for f in flat]
         if name not in MAY_DIFFER and any(v != values[0] for v in values):
@@ -135,13 +118,14 @@ def generator_states(member: Member) -> dict[str, torch.Tensor]:
     return {n: getattr(member, n).get_state() for n in names if getattr(member, n) is not None}
 
 
-def stack_members(configs: list[TeachingConfig]) -> list[Member]:
-    """Every member of a batch built as its run alone builds it, plus the
-    ballast: a twin of the first, trained last and never reported (see
-    :mod:`surprise_lib.stacked` on why every batch carries one)."""
+def stack_members(configs: list[TeachingConfig], ballast: bool = True) -> list[Member]:
+    """Every member of a batch built as its run alone builds it, plus (with
+    ``ballast``) the ballast: a twin of the first, trained last and never
+    reported (see :mod:`surprise_lib.stacked` on why a batch carries one)."""
     probe = make_vec_env(configs[0].env_id, 1, **configs[0].teacher_env_kwargs)
     obs_space, act_space = probe.single_observation_space, probe.single_action_space
     try:
-        return [Member(c, obs_space, act_space, probe) for c in [*configs, configs[0]]]
+        extra = [configs[0]] if ballast else []
+        return [Member(c, obs_space, act_space, probe) for c in [*configs, *extra]]
     finally:
         probe.close()

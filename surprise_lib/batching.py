@@ -11,7 +11,11 @@ learning step of the epoch runs once for all members
 batched environment for all members (:mod:`surprise_lib.stacked_rollout`).
 
 A member's history is bit-identical whether it trains alone or beside others
-(``tests/test_batching.py``).
+(``tests/test_batching.py``): every batch carries a ballast member, a twin of
+its first that is trained and never reported (:mod:`surprise_lib.stacked`
+says why). ``ballast=False`` drops it for a quicker interactive run, whose
+history then differs from the exact one in float rounding only (about 1e-7 in
+the first epoch's numbers, growing as training amplifies it; tested).
 """
 
 from __future__ import annotations
@@ -63,17 +67,22 @@ class BatchLoop:
     """The state of M runs trained together, advanced one epoch at a time.
 
     ``rows[m]`` is member m's history so far; :meth:`member_policies` gives
-    its current Teacher and Student as single-run modules.
+    its current Teacher and Student as single-run modules. ``ballast`` (on by
+    default, and always for runs written to a results folder) makes every
+    member's history independent of its batch-mates, a batch of one included.
     """
 
-    def __init__(self, configs: list[TeachingConfig]) -> None:
+    def __init__(self, configs: list[TeachingConfig], ballast: bool = True) -> None:
         check_batchable(configs)
+        if not isinstance(ballast, bool):
+            raise TypeError(f"ballast must be True or False, got {ballast!r}")
         self.configs = list(configs)
+        self.ballast = ballast
         cfg = configs[0]
         self.settings = cfg
         self._start = time.perf_counter()
         self.steps_per_env = cfg.batch_size // cfg.num_envs
-        self.members = ms = stack_members(self.configs)  # the real ones and the ballast
+        self.members = ms = stack_members(self.configs, ballast)  # the real ones (+ ballast)
         self.teacher_sampler = sampler(self.configs, ms, "teacher")
         self.teacher = StackedPolicy([m.teacher for m in ms])
         self.value_fn = StackedValue([m.value_fn for m in ms])
@@ -127,7 +136,7 @@ class BatchLoop:
         for history, row in zip(self.rows, rows, strict=True):
             row["wall_time_s"] = elapsed
             history.append(row)
-        return rows[:-1]
+        return rows[: len(self.configs)]
 
     def _teacher_row(self, epoch: int, member, batch: Batch) -> dict[str, float]:
         row = {
@@ -280,8 +289,8 @@ class BatchLoop:
         """Continue from :meth:`state_dict`'s output (the same configurations)."""
         if len(state["rows"]) != len(self.members):
             raise ValueError(
-                f"the saved batch has {len(state['rows']) - 1} members, "
-                f"this one {len(self.configs)}"
+                f"the saved batch holds {len(state['rows'])} trained members (ballast "
+                f"included), this one {len(self.members)} (ballast={self.ballast})"
             )
         self.teacher.load_state_dict(state["teacher"])
         self.value_fn.load_state_dict(state["value_fn"])
@@ -306,11 +315,16 @@ class BatchLoop:
 
     def histories(self) -> list[pd.DataFrame]:
         """Every member's rows so far, each a table with :data:`COLUMNS`."""
-        return [pd.DataFrame(rows).reindex(columns=COLUMNS) for rows in self.rows[:-1]]
+        return [
+            pd.DataFrame(rows).reindex(columns=COLUMNS) for rows in self.rows[: len(self.configs)]
+        ]
 
 
 def run_batch(
-    configs: list[TeachingConfig], progress: bool = True, torch_threads: int = 1
+    configs: list[TeachingConfig],
+    progress: bool = True,
+    torch_threads: int = 1,
+    ballast: bool = True,
 ) -> list[pd.DataFrame]:
     """Train ``configs`` as one batch; one history per config, in order, each in
     the format of :func:`surprise_lib.teaching.run`.
@@ -319,15 +333,20 @@ def run_batch(
     ``method`` between ``ours`` and ``surprise``; any other difference, an
     empty list or two identical members raise ``ValueError``. ``progress``
     shows one tqdm bar for the batch; ``torch_threads`` is torch's intra-op
-    thread count during the run.
+    thread count during the run; ``ballast`` (see :class:`BatchLoop`) keeps each
+    history independent of the batch's other members, bit for bit.
     """
     check_batchable(configs)
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(checks.integer("torch_threads", torch_threads))
     try:
-        loop = BatchLoop(configs)
+        loop = BatchLoop(configs, ballast)
         cfg = configs[0]
-        desc = f"{cfg.experiment}: {len(configs)} runs"
+        desc = (
+            f"{cfg.experiment}/{cfg.method}/seed {cfg.seed}"
+            if len(configs) == 1
+            else f"{cfg.experiment}: {len(configs)} runs"
+        )
         train(loop, cfg.epochs, progress=progress, desc=desc)
         return loop.histories()
     finally:

@@ -12,10 +12,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
-from surprise_lib import checks, fastmlp
+from surprise_lib import checks
 from surprise_lib.learning import minibatches
 from surprise_lib.settings import Settings, setting
 
@@ -32,8 +31,6 @@ class CloneSettings(Settings):
     """minibatches per pass over the demonstrations (a count, not a size); 16"""
     passes: int = setting(1, checks.integer)
     """passes over each Teacher batch; 1 (typical 1-10)"""
-    fast: bool = False
-    """explicit-gradient steps of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 def imitation_loss(policy: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
@@ -54,10 +51,6 @@ def behaviour_clone(
     Each of ``settings.passes`` passes is split into
     ``settings.minibatches_per_epoch`` shuffled minibatches, one Adam step
     each (the learning rate is the optimiser's). Returns the loss of every step.
-
-    This library's policies trained by ``torch.optim.Adam`` take their steps in
-    :mod:`surprise_lib.fastmlp` (the same mathematics without autograd's
-    per-step overhead); any other module or optimizer goes through autograd.
     """
     s = settings or CloneSettings()
     n = obs.shape[0]
@@ -66,31 +59,6 @@ def behaviour_clone(
     if act.shape[0] != n:
         raise ValueError(f"obs has {n} rows but act has {act.shape[0]}")
     size = max(1, math.ceil(n / s.minibatches_per_epoch))
-    net = fastmlp.network(policy, min(size, n), optimizer, (obs, act)) if s.fast else None
-    head = fastmlp.policy_head(policy, net, act) if net is not None else None
-    if head is None:
-        return _behaviour_clone_autograd(policy, optimizer, obs, act, s, size, generator)
-    losses = []
-    with net:
-        for _ in range(s.passes):
-            for o, a in minibatches(obs, act, size=size, generator=generator):
-                log_p = head.log_prob(net.forward(o), a.numpy())
-                losses.append(-float(log_p.mean()))
-                net.backward(head.backward(np.full(len(o), -1 / len(o), np.float32)))
-                net.step()
-    return losses
-
-
-def _behaviour_clone_autograd(
-    policy: torch.nn.Module,
-    optimizer: torch.optim.Optimizer,
-    obs: torch.Tensor,
-    act: torch.Tensor,
-    s: CloneSettings,
-    size: int,
-    generator: torch.Generator | None,
-) -> list[float]:
-    """:func:`behaviour_clone` through autograd and ``optimizer.step()``."""
     losses = []
     for _ in range(s.passes):
         for o, a in minibatches(obs, act, size=size, generator=generator):

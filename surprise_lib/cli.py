@@ -24,7 +24,7 @@ from typing import Annotated, Literal
 
 import tyro
 
-from surprise_lib import settings
+from surprise_lib import rerun, settings
 from surprise_lib.config import TeachingConfig
 from surprise_lib.runner import RunOptions
 from surprise_lib.status import SHOWN_STATUSES
@@ -369,6 +369,7 @@ def main(argv: list[str] | None = None) -> int:
                 "status": StatusCommand,
                 "plan": PlanCommand,
                 "compact": CompactCommand,
+                "rerun": rerun.RerunCommand,
             },
             args=argv,
             prog="surprise-lib",
@@ -376,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         commands = {
             RunCommand: _run, SweepCommand: _sweep, StatusCommand: _status, PlanCommand: _plan,
-            CompactCommand: _compact,
+            CompactCommand: _compact, rerun.RerunCommand: rerun.command,
         }  # fmt: skip
         code = commands[type(cmd)](cmd)
         sys.stdout.flush()  # inside the try: a closed pipe is reported here, not at exit

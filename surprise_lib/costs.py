@@ -23,48 +23,39 @@ __all__ = [
     "estimate_seconds",
     "measured_speeds",
     "speed_key",
-    "uses_fast_loops",
 ]
 
 # Teacher env steps per second of one run, measured with this library's runner
 # on a 2-core Intel Xeon running two runs at once: the median over the
 # committed results' runs on that machine (``measured_speeds(results_folder,
-# cpu=REFERENCE_CPU)``, rounded to 50). Keyed by (environment, method, whether
-# the fast minibatch loops are on). HalfCheetah's TRPO and PPO never ran on
-# that machine; they get the speed of ours, which overstates their cost (on a
-# slower machine, two runs each, they ran at 1.6 and 1.2 times it). A key with
-# no entry (say fast loops for surprise) takes its method's default-path speed.
+# cpu=REFERENCE_CPU)``, rounded to 50). Keyed by (environment, method).
+# HalfCheetah's TRPO and PPO never ran on that machine; they get the speed of
+# ours, which overstates their cost (on a slower machine, two runs each, they
+# ran at 1.6 and 1.2 times it).
 # Only used to estimate a sweep's cost before it runs; ``--dry-run`` prefers the
 # speeds of finished runs on the machine it runs on (:func:`measured_speeds`).
 REFERENCE_CPU = "Intel(R) Xeon(R) Processor"
 MEASURED_STEPS_PER_SECOND = {
-    (MOUNTAINCAR, "ours", False): 1900.0,
-    (MOUNTAINCAR, "surprise", False): 2050.0,
-    (MOUNTAINCAR, "trpo", False): 2650.0,
-    (MOUNTAINCAR, "ppo", False): 1650.0,
-    (CARTPOLE, "ours", False): 2350.0,
-    (CARTPOLE, "surprise", False): 2700.0,
-    (CARTPOLE, "trpo", False): 5250.0,
-    (CARTPOLE, "ppo", False): 3900.0,
-    (HALFCHEETAH, "ours", False): 3550.0,
-    (HALFCHEETAH, "surprise", False): 3550.0,
-    (HALFCHEETAH, "trpo", False): 3550.0,
-    (HALFCHEETAH, "ppo", False): 3550.0,
-    (MOUNTAINCAR, "ours", True): 4400.0,
-    (CARTPOLE, "ours", True): 4100.0,
+    (MOUNTAINCAR, "ours"): 1900.0,
+    (MOUNTAINCAR, "surprise"): 2050.0,
+    (MOUNTAINCAR, "trpo"): 2650.0,
+    (MOUNTAINCAR, "ppo"): 1650.0,
+    (CARTPOLE, "ours"): 2350.0,
+    (CARTPOLE, "surprise"): 2700.0,
+    (CARTPOLE, "trpo"): 5250.0,
+    (CARTPOLE, "ppo"): 3900.0,
+    (HALFCHEETAH, "ours"): 3550.0,
+    (HALFCHEETAH, "surprise"): 3550.0,
+    (HALFCHEETAH, "trpo"): 3550.0,
+    (HALFCHEETAH, "ppo"): 3550.0,
 }
 
-SpeedKey = tuple[str, str, bool]
-
-
-def uses_fast_loops(config: TeachingConfig) -> bool:
-    """Whether a run takes the fast minibatch loops (value fit, cloning, dynamics fits)."""
-    return config.teacher.value.fast and config.student.fast and config.dynamics.fast
+SpeedKey = tuple[str, str]
 
 
 def speed_key(config: TeachingConfig) -> SpeedKey:
-    """The (environment, method, fast loops) a run's speed is looked up by."""
-    return config.env_id, config.method, uses_fast_loops(config)
+    """The (environment, method) a run's speed is looked up by."""
+    return config.env_id, config.method
 
 
 def _finished_rates(root: str | Path, cpu: str | None) -> Iterator[tuple[SpeedKey, float, int]]:
@@ -72,7 +63,8 @@ def _finished_rates(root: str | Path, cpu: str | None) -> Iterator[tuple[SpeedKe
     finished run under ``root`` (on ``cpu`` only, when given). A batched run's
     manifest holds the whole batch's wall time, so its rate is one member's
     steps over it, and ``members`` is the batch's size; a run alone has 0.
-    Folders that cannot be read as a finished run are skipped."""
+    Folders that cannot be read as a finished run are skipped, and so are runs
+    of a retired code path (:data:`surprise_lib.results.RETIRED`)."""
     from surprise_lib import results
 
     root = Path(root)
@@ -83,6 +75,8 @@ def _finished_rates(root: str | Path, cpu: str | None) -> Iterator[tuple[SpeedKe
                 continue
             config = results.read_config(run_dir, manifest)
         except results.ResultsError:
+            continue
+        if results.retired_settings(run_dir):
             continue
         wall = manifest.get("wall_time_s")
         if isinstance(wall, int | float) and wall > 0:
@@ -120,12 +114,7 @@ def estimate_seconds(
     :func:`measured_speeds`), else :data:`MEASURED_STEPS_PER_SECOND`'s.
     """
     key = speed_key(config)
-    if speeds and key in speeds:
-        rate = speeds[key][0]
-    else:
-        rate = MEASURED_STEPS_PER_SECOND.get(key)
-        if rate is None:
-            rate = MEASURED_STEPS_PER_SECOND[(*key[:2], False)]
+    rate = speeds[key][0] if speeds and key in speeds else MEASURED_STEPS_PER_SECOND[key]
     return config.epochs * config.batch_size / rate
 
 

@@ -43,7 +43,7 @@ import torch
 from torch import nn
 from torch.distributions import Independent, Normal
 
-from surprise_lib import checks, fastmlp, seeding, transitions
+from surprise_lib import checks, seeding, transitions
 from surprise_lib.gaussian import flush_denormals, gaussian_nll, mean_std, soft_clamp
 from surprise_lib.replay import Replay
 from surprise_lib.settings import Settings, setting
@@ -85,8 +85,6 @@ class DynamicsSettings(Settings):
     """the replay keeps this many most recent transitions; 100,000"""
     fresh_optimizer: bool = False
     """start every fit with a new Adam, as the authors' code does (default: one Adam kept)"""
-    fast: bool = False
-    """explicit-gradient steps of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 #: The authors' regressor (raw next state, log-variance in [-2, 2]); the default.
@@ -268,27 +266,7 @@ class GaussianDynamics(nn.Module):
             self.optimizer = self._new_optimizer()
 
         with flush_denormals():
-            net = self._flat_net() if self.settings.fast else None
-            if net is None:
-                return self._steps_autograd(n_steps)
-            with net:
-                return self._steps_fast(net, n_steps)
-
-    def _flat_net(self) -> fastmlp.FlatMLP | None:
-        """The network as one :class:`~surprise_lib.fastmlp.FlatMLP` (ReLU body, the
-        two heads stacked into one output layer) with the optimizer's Adam state;
-        None (autograd instead) for a subclass or an optimizer it cannot mirror."""
-        layers = fastmlp.mlp_layers(self.body)
-        if type(self) is not GaussianDynamics or layers is None:
-            return None
-        if any(act != "relu" for _, act in layers):
-            return None
-        layers.append(([self.mean_head, self.log_var_head], None))
-        params = [p for modules, _ in layers for m in modules for p in (m.weight, m.bias)]
-        if not fastmlp.adam_compatible(self.optimizer, params):
-            return None
-        rows = min(self.replay.size, self.settings.minibatch_size)
-        return fastmlp.FlatMLP(layers, rows=rows, optimizer=self.optimizer)
+            return self._steps(n_steps)
 
     def _minibatches(self, n_steps: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """``n_steps`` minibatches (inputs, targets) from the replay: all of it while
@@ -302,23 +280,7 @@ class GaussianDynamics(nn.Module):
                 idx = torch.randint(size, (rows,), generator=self._generator)
                 yield inputs[idx], targets[idx]
 
-    def _steps_fast(self, net: fastmlp.FlatMLP, n_steps: int) -> list[float]:
-        """:meth:`_steps_autograd`'s Adam steps, taken by ``net``."""
-        log_scale = float(torch.log(self.target_std).sum())
-        in_mean, in_std = self.input_mean.numpy(), self.input_std.numpy()
-        t_mean, t_std = self.target_mean.numpy(), self.target_std.numpy()
-        low, high = self.log_var_low.numpy(), self.log_var_high.numpy()
-        losses = []
-        for x, y in self._minibatches(n_steps):
-            x_std_units = torch.from_numpy((x.numpy() - in_mean) / in_std)
-            y_std_units = (y.numpy() - t_mean) / t_std
-            loss, d_out = fastmlp.dynamics_nll(net.forward(x_std_units), y_std_units, low, high)
-            net.backward(d_out)
-            net.step()
-            losses.append(loss + log_scale)
-        return losses
-
-    def _steps_autograd(self, n_steps: int) -> list[float]:
+    def _steps(self, n_steps: int) -> list[float]:
         """``n_steps`` Adam steps on the Gaussian NLL of replay minibatches, through
         autograd; the loss of each minibatch before its step, in observation units."""
         # Constant that turns the standardised NLL into the NLL in observation units.

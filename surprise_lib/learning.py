@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from surprise_lib import checks, fastmlp
+from surprise_lib import checks
 from surprise_lib.settings import Settings, setting
 
 
@@ -82,8 +82,6 @@ class ValueSettings(Settings):
     """passes over the batch per value fit; 10 (typical 1 to 20)"""
     minibatch_size: int = setting(64, checks.integer)
     """rows per Adam step of the value fit; 64 (typical 32 to 1024)"""
-    fast: bool = False
-    """explicit-gradient steps of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 def fit_value_function(
@@ -96,40 +94,8 @@ def fit_value_function(
 ) -> float:
     """Regress ``value_fn(obs)`` (N,) on ``returns`` (N,) by minibatch Adam;
     returns the last pass's mean squared error.
-
-    With ``settings.fast``, a :class:`~surprise_lib.policies.ValueFunction`
-    trained by ``torch.optim.Adam`` takes its steps in :mod:`surprise_lib.fastmlp`
-    (the same mathematics without autograd's per-step overhead); any other
-    module or optimizer goes through autograd.
     """
     settings = settings or ValueSettings()
-    rows = min(settings.minibatch_size, obs.shape[0])
-    net = fastmlp.network(value_fn, rows, optimizer, (obs, returns)) if settings.fast else None
-    if net is None:
-        return _fit_value_function_autograd(value_fn, optimizer, obs, returns, settings, generator)
-    last_pass = 0.0
-    with net:
-        for _ in range(settings.passes):
-            last_pass = 0.0
-            for x, y in minibatches(
-                obs, returns, size=settings.minibatch_size, generator=generator
-            ):
-                loss, d_out = fastmlp.mse(net.forward(x), y.numpy())
-                net.backward(d_out)
-                net.step()
-                last_pass += loss * len(x)
-    return last_pass / obs.shape[0]
-
-
-def _fit_value_function_autograd(
-    value_fn: torch.nn.Module,
-    optimizer: torch.optim.Optimizer,
-    obs: torch.Tensor,
-    returns: torch.Tensor,
-    settings: ValueSettings,
-    generator: torch.Generator | None,
-) -> float:
-    """:func:`fit_value_function` through autograd and ``optimizer.step()``."""
     last_pass = torch.zeros(())
     for _ in range(settings.passes):
         last_pass = torch.zeros(())

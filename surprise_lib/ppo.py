@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import torch
 
-from surprise_lib import checks, fastmlp
+from surprise_lib import checks
 from surprise_lib.learning import minibatches
 from surprise_lib.settings import Settings, setting
 
@@ -34,8 +34,6 @@ class PPOSettings(Settings):
     """passes over the batch per update; 10 (typical 3-20)"""
     minibatch_size: int = setting(64, checks.integer)
     """rows per Adam step; 64 (typical 32 to 4096)"""
-    fast: bool = False
-    """explicit-gradient steps of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 def ppo_step(
@@ -54,48 +52,8 @@ def ppo_step(
         settings: clipping range, epochs and minibatch size (:class:`PPOSettings`);
             the optimiser's learning rate is set where it is built.
         generator: draws the minibatch order.
-
-    With ``settings.fast``, this library's policies trained by ``torch.optim.Adam``
-    take their steps in
-    :mod:`surprise_lib.fastmlp` (the same mathematics without autograd's
-    per-step overhead); any other module or optimizer goes through autograd.
     """
     s = settings or PPOSettings()
-    net = (
-        fastmlp.network(policy, obs.shape[0], optimizer, (obs, act, advantages)) if s.fast else None
-    )
-    head = fastmlp.policy_head(policy, net, act) if net is not None else None
-    if head is None:
-        return _ppo_step_autograd(policy, optimizer, obs, act, advantages, s, generator)
-    total = 0.0
-    with net:
-        old_logp = torch.from_numpy(head.log_prob(net.forward(obs, derivatives=False), act.numpy()))
-        for _ in range(s.passes):
-            total = 0.0
-            batches = minibatches(
-                obs, act, old_logp, advantages, size=s.minibatch_size, generator=generator
-            )
-            for o, a, logp, adv in batches:
-                new_logp = head.log_prob(net.forward(o), a.numpy())
-                objective, w = fastmlp.clipped_surrogate(
-                    new_logp, logp.numpy(), adv.numpy(), s.clip
-                )
-                net.backward(head.backward(w))
-                net.step()
-                total += objective * len(o)
-    return total / obs.shape[0]
-
-
-def _ppo_step_autograd(
-    policy: torch.nn.Module,
-    optimizer: torch.optim.Optimizer,
-    obs: torch.Tensor,
-    act: torch.Tensor,
-    advantages: torch.Tensor,
-    s: PPOSettings,
-    generator: torch.Generator | None,
-) -> float:
-    """:func:`ppo_step` through autograd and ``optimizer.step()``."""
     with torch.no_grad():
         old_logp = policy(obs).log_prob(act)
     total = 0.0

@@ -2,11 +2,16 @@
 
 Runs made before the runner kept final policies have no
 ``policies/teacher_final.pt`` or ``student_final.pt`` to watch
-(:mod:`surprise_lib.render`). :func:`restore_final_policies` trains such a
-run again from its ``config.json`` and writes the policies only if the new
-history equals the committed ``history.csv``, so a restored policy is the one
-the committed numbers came from; otherwise :class:`HistoryMismatch` says where
-the histories part and nothing is written.
+(:mod:`surprise_lib.render`). :func:`restore_final_policies` is
+``surprise-lib rerun --here`` (:mod:`surprise_lib.rerun`) plus writing the
+policies: it trains such a run again with this code from its ``config.json``
+(a batched run as a batch of one, as ``rerun`` re-makes it) and writes the
+policies only if the new history equals the committed ``history.csv``
+(:func:`surprise_lib.rerun.compare`), so a restored policy is the one the
+committed numbers came from; otherwise :class:`HistoryMismatch` says where the
+histories part and nothing is written. It trains in this process, whose
+agents it keeps, so a run made by other code restores only if this code
+re-makes it bit for bit.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+import pandas as pd
 
 __all__ = ["HistoryMismatch", "restore_final_policies"]
 
@@ -26,63 +31,50 @@ class HistoryMismatch(ValueError):
     """The retrained history differs from the committed one; nothing was written."""
 
 
-def _csv_value(value: Any) -> float:
-    """A number as ``history.csv`` holds it (10 significant digits)."""
-    value = float(value)
-    return value if np.isnan(value) else float(f"{value:.10g}")
-
-
-def _worst_gap(
-    row: dict[str, Any],
-    want: Any,
-    columns: list[str],
-    epoch: int,
-    worst: tuple[float, int, str] | None,
-) -> tuple[float, int, str] | None:
-    """``worst`` (gap, epoch, column) updated with the differences between a
-    retrained ``row`` and the committed row ``want``, compared as the CSV
-    holds them (NaN equals NaN; NaN against a number is an infinite gap)."""
-    for column in columns:
-        a, b = _csv_value(row.get(column, float("nan"))), _csv_value(want[column])
-        if a == b or (np.isnan(a) and np.isnan(b)):
-            continue
-        gap = float("inf") if np.isnan(a) != np.isnan(b) else abs(a - b)
-        if worst is None or gap > worst[0]:
-            worst = (gap, epoch, column)
-    return worst
-
-
 def _retrain(
     config: Any,
-    committed: Any,
-    columns: list[str],
+    batched: bool,
+    committed: pd.DataFrame,
     *,
     name: str,
     progress: bool,
     stop_at_difference: bool,
-) -> tuple[Any, tuple[float, int, str] | None]:
-    """The retrained :class:`~surprise_lib.teaching.TeachingLoop` and the
-    largest difference from ``committed`` (None if every epoch matches)."""
+) -> tuple[Any, pd.DataFrame]:
+    """The retrained loop (a :class:`~surprise_lib.teaching.TeachingLoop`, or for a
+    batched run a :class:`~surprise_lib.batching.BatchLoop` of one) and its history
+    as the CSV holds it; with ``stop_at_difference`` training stops after the
+    first epoch whose row differs from ``committed``."""
     import torch
 
-    from surprise_lib.teaching import TeachingLoop
+    from surprise_lib.batching import BatchLoop
+    from surprise_lib.rerun import as_csv, compare
+    from surprise_lib.teaching import COLUMNS, TeachingLoop
 
     # One thread, as the runner trains: more threads can sum floats in
     # another order and so change the history.
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    worst: tuple[float, int, str] | None = None
     try:
-        loop = TeachingLoop(config)
+        loop = BatchLoop([config]) if batched else TeachingLoop(config)
+        rows = loop.rows[0] if batched else loop.rows
         for epoch in range(len(committed)):
-            worst = _worst_gap(loop.epoch(), committed.iloc[epoch], columns, epoch, worst)
-            if worst is not None and stop_at_difference:
+            loop.epoch()
+            row = as_csv(pd.DataFrame([rows[-1]]).reindex(columns=COLUMNS))
+            if stop_at_difference and not compare(committed.iloc[[epoch]], row).identical:
                 break
             if progress:
                 print(f"\r{name}: epoch {epoch + 1}/{len(committed)} matches", end="")
     finally:
         torch.set_num_threads(previous_threads)
-    return loop, worst
+    return loop, as_csv(pd.DataFrame(rows).reindex(columns=COLUMNS))
+
+
+def _policies(loop: Any, batched: bool) -> dict[str, Any]:
+    """The retrained Teacher's policy and, where there is one, the Student's."""
+    if batched:
+        return loop.member_policies(0)
+    student = {} if loop.student is None else {"student": loop.student}
+    return {"teacher": loop.teacher.policy, **student}
 
 
 def restore_final_policies(
@@ -90,52 +82,54 @@ def restore_final_policies(
 ) -> dict[str, Any]:
     """Train the finished run in ``run_dir`` again from its ``config.json`` and,
     only if every epoch's row equals its committed ``history.csv`` on every
-    column but ``wall_time_s`` (as the CSV holds them, 10 significant digits,
-    NaN equal to NaN), write ``policies/teacher_final.pt`` and, for runs with a
-    Student, ``student_final.pt``, and ``policies/restored.json`` saying how.
+    column but ``wall_time_s`` (as the CSV holds them, NaN equal to NaN;
+    :func:`surprise_lib.rerun.compare`), write ``policies/teacher_final.pt``
+    and, for runs with a Student, ``student_final.pt``, and
+    ``policies/restored.json`` saying how.
 
-    Float results can differ across CPUs and library versions; then nothing is
-    written and :class:`HistoryMismatch` names the first epoch that differs,
-    its column and the largest difference in that row (with
+    Float results can differ across CPUs, library versions and code versions;
+    then nothing is written and :class:`HistoryMismatch` names the first epoch
+    that differs and the largest difference in that row, with its column (with
     ``stop_at_difference=False`` the run goes on and the largest difference
-    over the whole history is reported). Returns a report: the files written,
-    epochs checked, the retraining's wall time, this machine's CPU and the
-    run's recorded one.
+    over the whole history is reported). A folder that is not a finished run
+    raises :class:`surprise_lib.rerun.RerunError` (a ``ValueError``). Returns a
+    report: the files written, epochs checked, the retraining's wall time,
+    this machine's CPU and the run's recorded one.
     """
-    from surprise_lib import results
+    from surprise_lib import rerun, results
 
-    run_dir = Path(run_dir)
-    manifest = results.read_manifest(run_dir)
-    if manifest["status"] != "done":
-        raise ValueError(
-            f"{run_dir}: status {manifest['status']!r}; only a finished run "
-            "(status 'done') can be restored"
-        )
+    run = rerun.read_run_folder(run_dir)
+    run_dir, manifest, committed = run.path, run.manifest, run.history
     config = results.read_config(run_dir, manifest)
-    committed = results.read_history(run_dir, manifest)
-    # Wall time is the one column a faithful retraining cannot reproduce.
-    columns = [c for c in committed.columns if c != "wall_time_s"]
     start = time.perf_counter()
-    loop, worst = _retrain(
+    # Runs of the one engine (their manifests name it) and batched runs retrain as
+    # a batch of one; runs of the older single-run loop retrain on that loop.
+    engine = bool(run.members) or "engine" in manifest
+    loop, remade = _retrain(
         config,
+        engine,
         committed,
-        columns,
         name=run_dir.name,
         progress=progress,
         stop_at_difference=stop_at_difference,
     )
     seconds = time.perf_counter() - start
-    if worst is not None:
-        gap, epoch, column = worst
+    comparison = rerun.compare(committed, remade, len(remade))
+    if not comparison.identical:
+        where = comparison.describe()
+        if comparison.first is not None:
+            gap, _, column = comparison.largest
+            where = (
+                f"first at epoch {comparison.first[0]}; largest difference {gap:.3g} in "
+                f"column {column!r}{' of that epoch' if stop_at_difference else ''}"
+            )
         raise HistoryMismatch(
-            f"{run_dir}: the retrained history differs from history.csv (first at epoch "
-            f"{epoch}; largest difference {gap:.3g} in column {column!r}"
-            f"{' of that epoch' if stop_at_difference else ''}); recorded on "
-            f"{manifest.get('cpu')!r}, retrained on {results._cpu()!r}; nothing written"
+            f"{run_dir}: the retrained history differs from history.csv ({where}); recorded "
+            f"on {manifest.get('cpu')!r}, retrained on {results._cpu()!r}; nothing written"
         )
-    written = [_write_policy(run_dir, "teacher_final", loop.teacher.policy)]
-    if loop.student is not None:
-        written.append(_write_policy(run_dir, "student_final", loop.student))
+    policies = _policies(loop, engine)
+    written = [_write_policy(run_dir, f"{name}_final", p) for name, p in policies.items()]
+    columns = list(comparison.columns)
     return _write_report(run_dir, manifest, written, len(committed), columns, seconds)
 
 

@@ -7,14 +7,13 @@ A run's folder (``<out>/<experiment>/<method>/<variant>/seed<k>/``) holds
 - ``history.csv``: the per-epoch table of :func:`surprise_lib.teaching.run`
   (``history.csv.gz`` once :func:`compact` has packed a finished run: the
   same bytes, gzip-compressed, read back transparently);
-- ``manifest.json``: status (pending, running, done, failed, interrupted),
-  what made the run (library version, code fingerprint, git commit and
-  whether the tree was dirty, versions of torch, numpy, gymnasium and
-  mujoco, platform, CPU), when (start, end, wall time, steps per second),
-  how far (epochs done) and the SHA-256 of ``config.json`` and
-  ``history.csv``, so a truncated or foreign file is caught on reading;
+- ``manifest.json``: status, what made the run (code fingerprint, git commit,
+  dirty tree or not, package versions, platform, CPU, the batch it trained
+  in), when, how far, and the SHA-256 of ``config.json`` and ``history.csv``,
+  so a truncated or foreign file is caught on reading;
 - ``policies/teacher_epoch<k>.pt``: Teacher-policy snapshots, if asked for;
-- ``checkpoint.pt``: the state to resume from (git-ignored, not a result).
+- ``checkpoint.pt``: the state to resume from (git-ignored, not a result;
+  :mod:`surprise_lib.executor`).
 
 Every file is written through :func:`write_atomic` (temporary file, flush,
 fsync, ``os.replace``): a crash at any instant leaves the old file or the
@@ -45,16 +44,8 @@ import surprise_lib
 from surprise_lib.config import TeachingConfig
 from surprise_lib.settings import flatten, nest
 
-__all__ = [
-    "MANIFEST_FORMAT",
-    "ResultsError",
-    "code_fingerprint",
-    "environment_info",
-    "load",
-    "read_manifest",
-    "read_run",
-    "write_atomic",
-]
+__all__ = ["MANIFEST_FORMAT", "ResultsError", "code_fingerprint", "environment_info", "load"]
+__all__ += ["read_manifest", "read_run", "write_atomic"]
 
 MANIFEST_FORMAT = "surprise_lib.run/2"
 #: Formats this version reads; a run of format 1 names its settings as below.
@@ -67,6 +58,8 @@ RENAMED = {
     "teacher.ppo.epochs": "teacher.ppo.passes",
     "student.epochs": "student.passes",
 }
+#: Settings of retired code paths (``fast`` loops), dropped when old configs load.
+RETIRED = ("fast",)
 STATUSES = ("pending", "running", "done", "failed", "interrupted")
 _REQUIRED = ("format", "status", "experiment", "method", "seed", "variant", "epochs")
 
@@ -210,12 +203,19 @@ def read_config(run_dir: Path, manifest: dict[str, Any] | None = None) -> Teachi
 
 
 def _renamed(flat: dict[str, Any]) -> dict[str, Any]:
-    return {RENAMED.get(k, k): v for k, v in flat.items()}
+    return {RENAMED.get(k, k): v for k, v in flat.items() if k.rsplit(".")[-1] not in RETIRED}
 
 
 def upgrade_config(data: dict[str, Any]) -> dict[str, Any]:
-    """A configuration's data with the settings of :data:`RENAMED` under their new names."""
+    """A configuration's data with the settings of :data:`RENAMED` under their new
+    names, and without those of :data:`RETIRED`."""
     return nest(_renamed(flatten(data)))
+
+
+def retired_settings(run_dir: Path) -> list[str]:
+    """The settings of :data:`RETIRED` that a run's ``config.json`` sets true."""
+    data = json.loads((Path(run_dir) / "config.json").read_text(encoding="utf8"))
+    return [k for k, v in flatten(data).items() if k.rsplit(".")[-1] in RETIRED and v is True]
 
 
 def upgrade_changes(changes: dict[str, Any]) -> dict[str, Any]:

@@ -1,7 +1,8 @@
-"""The files of one run folder: manifest, history, checkpoint and saved policies.
+"""The files of one run folder: manifest, history and saved policies.
 
 Layout and formats are those of :mod:`surprise_lib.results`; every file is
-written atomically. :mod:`surprise_lib.runner` decides when to write what.
+written atomically. :mod:`surprise_lib.executor` decides when to write what,
+and writes the checkpoint.
 """
 
 from __future__ import annotations
@@ -11,10 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from surprise_lib import lifetime, results
-from surprise_lib.results import ResultsError, write_atomic
+from surprise_lib.results import write_atomic
 from surprise_lib.sweeps import RunSpec
-
-CHECKPOINT = "checkpoint.pt"
 
 
 def manifest(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
@@ -43,32 +42,6 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     write_atomic(path, json.dumps(data, indent=1, default=str))
 
 
-def load_checkpoint(run_dir: Path, spec: RunSpec, restart: bool) -> dict[str, Any] | None:
-    import torch
-
-    path = run_dir / CHECKPOINT
-    if not path.exists():
-        return None
-    try:
-        state = torch.load(path, weights_only=True)
-        problem = None
-        if state.get("config_json") != spec.config.to_json():
-            problem = "was written by another configuration"
-        elif state.get("code_fingerprint") != results.code_fingerprint():
-            problem = (
-                f"was written by other code (fingerprint {state.get('code_fingerprint')}, "
-                f"this code {results.code_fingerprint()})"
-            )
-    except Exception as err:  # a torn or foreign file: torch raises many kinds
-        problem = f"cannot be read ({type(err).__name__}: {err})"
-    if problem is None:
-        return state
-    if restart:
-        path.unlink()
-        return None
-    raise ResultsError(f"{path} {problem}; pass restart to discard it and start again")
-
-
 def save_policy(run_dir: Path, name: str, policy) -> str:
     """Write ``policy``'s state dict to ``policies/<name>.pt``; returns the file name."""
     import io
@@ -92,21 +65,6 @@ def save_final_policies(run_dir: Path, loop) -> list[str]:
     if loop.student is not None:
         saved.append(save_policy(run_dir, "student_final", loop.student))
     return saved
-
-
-def checkpoint(run_dir: Path, spec: RunSpec, loop) -> None:
-    import io
-
-    import torch
-
-    buffer = io.BytesIO()
-    state = {
-        "config_json": spec.config.to_json(),
-        "code_fingerprint": results.code_fingerprint(),
-        "loop": loop.state_dict(),
-    }
-    torch.save(state, buffer)
-    write_atomic(run_dir / CHECKPOINT, buffer.getvalue())
 
 
 def write_progress(

@@ -34,15 +34,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from surprise_lib import backends, lifetime, results, runfolder
+from surprise_lib import backends, executor, lifetime, results, runfolder
 from surprise_lib.costs import estimate_seconds
 from surprise_lib.results import ResultsError, write_atomic
 from surprise_lib.sweeps import RunSpec
-from surprise_lib.training import train
 
 __all__ = ["Outcome", "RunOptions", "State", "execute", "finished", "inspect", "run_all"]
 
-CHECKPOINT = runfolder.CHECKPOINT
+CHECKPOINT = executor.CHECKPOINT
 LOCK = lifetime.LOCK
 
 
@@ -81,10 +80,6 @@ class State:
     stamp: int | None = None  # the manifest's mtime when decided (None: no manifest)
 
 
-class _Stop(Exception):
-    """Raised between epochs once the process must stop."""
-
-
 def _stamp(run_dir: Path) -> int | None:
     try:
         return (run_dir / "manifest.json").stat().st_mtime_ns
@@ -106,10 +101,17 @@ def inspect(spec: RunSpec, run_dir: Path, restart: bool = False) -> State:
         if restart:
             return State("start", stamp=stamp)
         return State("refused", f"{err}; pass restart to start this run afresh", stamp=stamp)
-    if stored != spec.config:
+    retired = results.retired_settings(run_dir)
+    if stored != spec.config or retired:
         if restart:
             return State("start", stamp=stamp)
         reason = f"{run_dir}: holds a run of another configuration; pass restart to replace it"
+        if retired:
+            reason = (
+                f"{run_dir}: holds a run of a retired code path ({', '.join(retired)} = true), "
+                "a closed code version; give the new runs another variant label, or pass "
+                "restart to replace it"
+            )
         return State("refused", reason, stamp=stamp)
     complete = manifest["status"] == "done" and set(spec.snapshots) <= set(
         manifest.get("snapshot_epochs", [])
@@ -122,56 +124,15 @@ def finished(spec: RunSpec, run_dir: Path) -> bool:
     return inspect(spec, run_dir).kind == "done"
 
 
-def _train(spec: RunSpec, run_dir: Path, options: RunOptions, state: State, progress: bool) -> str:
-    """Train the run to its end (or until the process must stop: raises
-    :class:`_Stop`); returns how it began ("" or "resumed from ...")."""
-    import torch
-
-    from surprise_lib.teaching import TeachingLoop
-
-    torch.set_num_threads(1)
-    cfg = spec.config
-    loop = TeachingLoop(cfg)
-    checkpoint = runfolder.load_checkpoint(run_dir, spec, options.restart)
-    started = results.now()
-    began = ""
-    if checkpoint is not None:
-        loop.load_state_dict(checkpoint["loop"])
-        started = (state.manifest or {}).get("started", started)
-        began = f"resumed from its epoch-{len(loop.rows)} checkpoint"
-        _say(f"resuming {spec.path} from its epoch-{len(loop.rows)} checkpoint")
-    else:
-        runfolder.write_progress(run_dir, spec, loop, "running", started)
-    snapshots = set(spec.snapshots)
-    last_saved = len(loop.rows)
-
-    def snapshot_if_due() -> None:
-        if loop.epochs_done in snapshots:
-            runfolder.save_snapshot(run_dir, loop, loop.epochs_done)
-
-    def after_epoch(loop) -> None:
-        nonlocal last_saved
-        stopping = lifetime.stop_reason() is not None
-        if stopping or loop.epochs_done - last_saved >= options.checkpoint_every:
-            runfolder.checkpoint(run_dir, spec, loop)
-            last_saved = loop.epochs_done
-            if stopping and loop.epochs_done < cfg.epochs:
-                runfolder.write_progress(run_dir, spec, loop, "interrupted", started)
-                raise _Stop
-            runfolder.write_progress(run_dir, spec, loop, "running", started)
-        if loop.epochs_done < cfg.epochs:
-            snapshot_if_due()
-
-    if loop.epochs_done < cfg.epochs:
-        snapshot_if_due()
-    desc = f"{cfg.experiment}/{cfg.method}/{spec.variant}/seed{cfg.seed}"
-    train(loop, cfg.epochs, on_epoch=after_epoch, progress=progress, desc=desc)
-    if cfg.epochs in snapshots:
-        runfolder.save_snapshot(run_dir, loop, cfg.epochs)
-    final_policies = runfolder.save_final_policies(run_dir, loop)
-    runfolder.write_progress(run_dir, spec, loop, "done", started, final_policies=final_policies)
-    (run_dir / CHECKPOINT).unlink(missing_ok=True)
-    return began
+def _train(spec: RunSpec, run_dir: Path, options: RunOptions, progress: bool) -> str:
+    """Train the run to its end as a job of one member (:mod:`surprise_lib.executor`);
+    returns how it began ("" or "resumed from ...")."""
+    message = executor.train_job(
+        [spec], [run_dir], options.checkpoint_every, options.restart, progress
+    )
+    if message:
+        _say(f"resuming {spec.path} {message.removeprefix('resumed ')}")
+    return message
 
 
 def _say(line: str) -> None:
@@ -259,9 +220,9 @@ def _execute_claimed(
         write_atomic(run_dir / "config.json", spec.config.to_json(indent=1))
     try:
         with lifetime.catch_signals():
-            message = _train(spec, run_dir, options, state, progress)
+            message = _train(spec, run_dir, options, progress)
         status = "done"
-    except _Stop:
+    except executor.Stopped:
         status, message = "interrupted", f"{lifetime.stop_reason()}; resumes from its checkpoint"
     except Exception:
         status, message = "failed", traceback.format_exc()

@@ -180,12 +180,10 @@ def shaped_reward(
         teacher, student: the two dynamics models. ``student`` may be ``None``
             when ``eta_student`` is 0: the surprise-maximisation baseline, or
             the first epoch, before the Student's model has seen any data.
-        obs, act, next_obs: the Teacher's transitions.
-        extrinsic_rewards: the environment's rewards of those transitions.
+        obs, act, next_obs, extrinsic_rewards: the Teacher's transitions.
         eta_teacher, eta_student: the weights, usually from :func:`surprise_weight`.
         n_samples: passed to :func:`student_surprise` (``None``: exact KL).
-        generators: M generators, one per stacked member, for the samples of
-            ``n_samples`` (one run draws from torch's global generator).
+        generators: one per stacked member, for the samples of ``n_samples``.
 
     Returns a :class:`ShapedReward`: ``.reward`` and the two surprises.
 
@@ -196,12 +194,6 @@ def shaped_reward(
     stacked = not isinstance(teacher, GaussianDynamics)
     eta_t = _weights("eta_teacher", eta_teacher, stacked)
     eta_s = _weights("eta_student", eta_student, stacked)
-    r_e = torch.as_tensor(
-        np.asarray(extrinsic_rewards)
-        if not torch.is_tensor(extrinsic_rewards)
-        else extrinsic_rewards,
-        dtype=torch.float32,
-    )
     if student is None and bool(torch.as_tensor(eta_s).ne(0).any()):
         raise ValueError("student is None but eta_student is not 0; pass the Student's model")
     if student is not None:
@@ -211,19 +203,27 @@ def shaped_reward(
         # One forward pass of the Teacher's model serves both surprises.
         p_teacher = teacher(obs, act)
         surprise_t = -p_teacher.log_prob(_next_observations(teacher, next_obs, p_teacher))
-        if r_e.shape != surprise_t.shape:
-            raise ValueError(
-                f"extrinsic_rewards must have shape {tuple(surprise_t.shape)}, "
-                f"got {tuple(r_e.shape)}"
-            )
-        if not torch.isfinite(r_e).all():
-            raise ValueError("extrinsic_rewards contains NaN or inf")
+        r_e = _extrinsic(extrinsic_rewards, surprise_t.shape)
         reward = r_e + eta_t * surprise_t
         surprise_s = None
         if student is not None:
             surprise_s = _kl(p_teacher, student(obs, act), n_samples, generators)
             reward = reward - eta_s * surprise_s
     return ShapedReward(reward, r_e, surprise_t, surprise_s)
+
+
+def _extrinsic(rewards: Any, shape: torch.Size) -> torch.Tensor:
+    """The environment's rewards as a float32 tensor of the surprises' ``shape``."""
+    r_e = torch.as_tensor(
+        np.asarray(rewards) if not torch.is_tensor(rewards) else rewards, dtype=torch.float32
+    )
+    if r_e.shape != shape:
+        raise ValueError(
+            f"extrinsic_rewards must have shape {tuple(shape)}, got {tuple(r_e.shape)}"
+        )
+    if not torch.isfinite(r_e).all():
+        raise ValueError("extrinsic_rewards contains NaN or inf")
+    return r_e
 
 
 def _weights(name: str, value: Any, stacked: bool) -> float | torch.Tensor:

@@ -171,10 +171,6 @@ _VIME_REWARD = {
 # by an order of magnitude either way.
 ETA_MULTIPLIERS = (0.0, 0.1, 1.0, 3.0, 10.0)
 ETA_GRID_EXPERIMENTS = ("mountaincar-power", "cartpole-xlimit")
-# The grid runs with the fast minibatch loops (value fit, behaviour cloning,
-# dynamics fits; :mod:`surprise_lib.fastmlp`), measured to be statistically
-# the same as the autograd loops; the TRPO step stays on autograd.
-_FAST_LOOPS = {"teacher.value.fast": True, "student.fast": True, "dynamics.fast": True}
 
 
 def eta_grid_values(experiment: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -277,7 +273,6 @@ SWEEPS: dict[str, Sweep] = {
             ETA_GRID_EXPERIMENTS,
             ("ours",),
             (0, 1, 2),
-            base=_FAST_LOOPS,
             variants_by_experiment={e: _eta_variants(e) for e in ETA_GRID_EXPERIMENTS},
             description="the two surprise weights on a grid (chapter 11)",
         ),

@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from surprise_lib import checks, seeding
+from surprise_lib import seeding
 from surprise_lib.agent import PolicyLearner
 from surprise_lib.batch_members import dynamics_model
 from surprise_lib.batching import COLUMNS, run_batch
@@ -39,7 +39,6 @@ from surprise_lib.config import METHODS, PAPER_SETTINGS, PaperSettings, Teaching
 from surprise_lib.policies import make_policy
 from surprise_lib.rollout import Batch, Sampler, make_vec_env
 from surprise_lib.surprise import shaped_reward, surprise_weight
-from surprise_lib.training import train
 
 __all__ = [
     "COLUMNS",
@@ -266,8 +265,16 @@ def _check_same_spaces(cfg: TeachingConfig, teacher_envs, student_envs) -> None:
         )
 
 
-def run(cfg: TeachingConfig, progress: bool = True, torch_threads: int = 1) -> pd.DataFrame:
+def run(
+    cfg: TeachingConfig, progress: bool = True, torch_threads: int = 1, ballast: bool = True
+) -> pd.DataFrame:
     """Train for ``cfg.epochs`` epochs; one row of the returned table per epoch.
+
+    This is :func:`run_batch` with one member, ``run_batch([cfg])[0]``: the one
+    engine trains every run. With ``ballast`` (the default) the history is the
+    one a results folder records for ``cfg``, bit for bit; ``ballast=False``
+    is quicker and agrees within float rounding (see
+    :class:`~surprise_lib.batching.BatchLoop`).
 
     Columns (:data:`COLUMNS`): ``epoch``; ``teacher_env_steps`` and
     ``student_env_steps`` (cumulative); ``wall_time_s`` (cumulative);
@@ -290,12 +297,4 @@ def run(cfg: TeachingConfig, progress: bool = True, torch_threads: int = 1) -> p
     """
     if not isinstance(cfg, TeachingConfig):
         raise TypeError(f"cfg must be a TeachingConfig, got {type(cfg).__name__}")
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(checks.integer("torch_threads", torch_threads))
-    try:
-        loop = TeachingLoop(cfg)
-        desc = f"{cfg.experiment}/{cfg.method}/seed {cfg.seed}"
-        train(loop, cfg.epochs, progress=progress, desc=desc)
-        return loop.history()
-    finally:
-        torch.set_num_threads(previous_threads)
+    return run_batch([cfg], progress=progress, torch_threads=torch_threads, ballast=ballast)[0]

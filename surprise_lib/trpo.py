@@ -22,12 +22,11 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch.distributions import kl_divergence
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from surprise_lib import checks, fastmlp
+from surprise_lib import checks
 from surprise_lib.settings import Settings, setting
 
 
@@ -45,8 +44,6 @@ class TRPOSettings(Settings):
     """line-search shrink factor per backtrack; 0.8 (typical 0.5-0.9)"""
     max_backtracks: int = setting(15, checks.integer)
     """line-search steps before the update is rejected; 15 (typical 10-20)"""
-    fast: bool = False
-    """analytic Fisher products of surprise_lib.fastmlp: same mathematics, other float rounding"""
 
 
 def conjugate_gradient(
@@ -118,70 +115,10 @@ def trpo_step(
     The update is rejected (parameters restored) if no step in the line
     search both improves the surrogate and satisfies the KL bound.
 
-    With ``settings.fast``, this library's float32 policies take the step in
-    :mod:`surprise_lib.fastmlp`
-    (explicit forward, Jacobian-vector and backward passes; the same mathematics
-    as the autograd version below, which any other policy takes).
+    The Fisher-vector products are autograd's double backward through the
+    batch's mean KL.
     """
     s = settings or TRPOSettings()
-    net = fastmlp.network(policy, obs.shape[0], None, (obs, act, advantages)) if s.fast else None
-    head = fastmlp.policy_head(policy, net, act) if net is not None else None
-    if head is None:
-        return _trpo_step_autograd(policy, obs, act, advantages, s)
-    return _trpo_step_fast(net, head, obs, act.numpy(), advantages, s)
-
-
-def _trpo_step_fast(
-    net: fastmlp.FlatMLP,
-    head: fastmlp.GaussianHead | fastmlp.CategoricalHead,
-    obs: torch.Tensor,
-    act: np.ndarray,
-    advantages: torch.Tensor,
-    s: TRPOSettings,
-) -> TRPOStats:
-    """:func:`trpo_step` on a :class:`~surprise_lib.fastmlp.FlatMLP`: one forward
-    pass serves the gradient and every Fisher-vector product, ``F v = J^T M J v / N``
-    with the policy's analytic Fisher metric ``M``; the policy's parameters
-    change only when a step is accepted."""
-    n, adv = obs.shape[0], advantages.numpy()
-    out = net.forward(obs)
-    old_dist = head.distribution(out)
-    old_logp = head.log_prob(out, act)
-    # At the old policy the ratio is exactly 1: the surrogate is mean(A), its
-    # gradient the mean of A grad log pi.
-    before = advantages.mean().item()
-    net.backward(head.backward(adv / n))
-    grad = torch.from_numpy(net.grad.copy())
-
-    def fisher(v: torch.Tensor) -> torch.Tensor:
-        net.backward(head.metric(net.jvp(v), v) / n)
-        return torch.from_numpy(net.grad.copy()) + s.cg_damping * v
-
-    direction = conjugate_gradient(fisher, grad, cg_iterations=s.cg_iterations)
-    curvature = direction @ fisher(direction)
-    if not torch.isfinite(curvature) or curvature <= 0:
-        return TRPOStats(before, before, 0.0, 0, False)
-    full_step = math.sqrt(2 * s.max_kl / curvature.item()) * direction
-    old_theta = torch.from_numpy(net.theta.copy())
-    for k in range(s.max_backtracks):
-        net.theta[...] = (old_theta + s.backtrack_ratio**k * full_step).numpy()
-        out = net.forward(obs, derivatives=False)
-        after = float((np.exp(head.log_prob(out, act) - old_logp) * adv).mean())
-        new_kl = kl_divergence(old_dist, head.distribution(out)).mean().item()
-        if new_kl <= s.max_kl and after > before and math.isfinite(after):
-            net.store()
-            return TRPOStats(before, after, new_kl, k, True)
-    return TRPOStats(before, before, 0.0, s.max_backtracks, False)
-
-
-def _trpo_step_autograd(
-    policy: torch.nn.Module,
-    obs: torch.Tensor,
-    act: torch.Tensor,
-    advantages: torch.Tensor,
-    s: TRPOSettings,
-) -> TRPOStats:
-    """:func:`trpo_step` through autograd: double backward for the Fisher-vector products."""
     params = [p for p in policy.parameters() if p.requires_grad]
     with torch.no_grad():
         old_dist = policy(obs)

@@ -14,9 +14,10 @@ import pytest
 import torch
 
 from surprise_lib import results
-from surprise_lib.batch_runner import BATCH_CHECKPOINT, group
+from surprise_lib.batch_runner import group
 from surprise_lib.batching import run_batch
 from surprise_lib.cli import main
+from surprise_lib.executor import CHECKPOINT as BATCH_CHECKPOINT
 from surprise_lib.results import ResultsError
 from surprise_lib.sweeps import RunSpec, Sweep, load_sweep
 from surprise_lib.teaching import TeachingConfig
@@ -61,19 +62,26 @@ def test_a_batched_sweep_writes_every_members_folder(tmp_path: Path) -> None:
         manifest = results.read_manifest(out / run)
         assert manifest["status"] == "done"
         assert manifest["final_policies"] == ["teacher_final.pt", "student_final.pt"]
-        assert run in manifest["batch"]["members"]
-        names.add(manifest["batch"]["name"])
+        # Every run names its engine; a batch of more than one also names its batch.
+        members = manifest["engine"]["members"]
+        assert manifest["engine"]["ballast"] is True and members in (1, 3)
+        if members == 3:
+            assert run in manifest["batch"]["members"]
+            names.add(manifest["batch"]["name"])
+        else:
+            assert "batch" not in manifest
         pd.testing.assert_frame_equal(history(out / run), alone[run])
         assert not (out / run / BATCH_CHECKPOINT).exists()
         assert not (out / run / "run.lock").exists()
-    assert len(names) == 2  # a batch of three and one of one
+    assert len(names) == 1  # a batch of three (and one of one)
     # A finished member is skipped; a batch whose members are partly done trains the rest.
     shutil.rmtree(out / RUNS[1])
     before = (out / RUNS[0] / "manifest.json").read_text()
     assert main(["sweep", str(path), "--out", str(out), "--members", "3", "--workers", "1"]) == 0
     assert (out / RUNS[0] / "manifest.json").read_text() == before
     pd.testing.assert_frame_equal(history(out / RUNS[1]), alone[RUNS[1]])
-    assert results.read_manifest(out / RUNS[1])["batch"]["members"] == [RUNS[1]]
+    remade = results.read_manifest(out / RUNS[1])
+    assert remade["engine"]["members"] == 1 and "batch" not in remade
 
 
 def test_a_killed_batch_resumes_bit_for_bit(tmp_path: Path) -> None:
@@ -98,7 +106,7 @@ def test_a_killed_batch_resumes_bit_for_bit(tmp_path: Path) -> None:
     assert results.read_manifest(first)["epochs_done"] < 8
     resumed = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr
-    assert "resumed with its batch from epoch" in (out / "logs" / "pair.log").read_text()
+    assert "resumed from its epoch-" in (out / "logs" / "pair.log").read_text()
     for run, expected in reference(path).items():
         pd.testing.assert_frame_equal(history(out / run), expected)
 
@@ -128,18 +136,28 @@ def test_batches_are_formed_from_runs_that_may_share_one() -> None:
     assert [len(j.specs) for j in group(cheetahs, members=16)] == [4, 4, 2]
 
 
-def test_a_run_with_a_fast_flag_trains_alone_in_a_batched_sweep(tmp_path) -> None:
-    """The stacked engine refuses fast flags; the batched runner sends such runs
-    down the single-run path, which honours them, instead of failing them."""
-    from surprise_lib.batch_members import fast_flags
+def test_a_folder_of_the_retired_fast_path_loads_but_is_never_resumed(tmp_path) -> None:
+    """A configuration written when the hand-written ``fast`` loops existed loads
+    without them (the run stays readable and judged), but neither the lone nor
+    the batched runner trains into its folder: it is a closed code version."""
+    import json
+
     from surprise_lib.batch_runner import run_batches
 
-    fast = Sweep("f", ("mountaincar",), ("trpo",), seeds=(0, 1),
-                 base={"epochs": 1, "batch_size": 200, "num_envs": 2,
-                       "teacher.value.fast": True})  # fmt: skip
-    specs = fast.runs()
-    assert fast_flags(specs[0].config) == ["teacher.value.fast"]
+    sweep = Sweep("f", ("mountaincar",), ("trpo",), seeds=(0, 1),
+                  base={"epochs": 1, "batch_size": 200, "num_envs": 2})  # fmt: skip
+    specs = sweep.runs()
+    assert [o.status for o in run_batches(specs, tmp_path, members=2)] == ["done", "done"]
+    old = tmp_path / specs[0].path
+    data = json.loads((old / "config.json").read_text())
+    data["teacher"]["value"]["fast"] = True
+    text = json.dumps(data, indent=1)
+    (old / "config.json").write_text(text)
+    manifest = json.loads((old / "manifest.json").read_text())
+    manifest.update(config_sha256=results.sha256(text), status="interrupted")
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    assert results.read_config(old) == specs[0].config
+    assert results.retired_settings(old) == ["teacher.value.fast"]
     outcomes = run_batches(specs, tmp_path, members=2)
-    assert [o.status for o in outcomes] == ["done", "done"]
-    for spec in specs:
-        assert "batch" not in results.read_manifest(tmp_path / spec.path)
+    assert [o.status for o in outcomes] == ["failed", "skipped"]
+    assert "retired code path (teacher.value.fast = true)" in outcomes[0].message

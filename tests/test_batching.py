@@ -172,29 +172,34 @@ def test_bad_batches_are_refused_with_the_field_named():
         check_batchable([small("mountaincar"), {"seed": 1}])
 
 
-@pytest.mark.parametrize(
-    "flag", ["teacher.value.fast", "student.fast", "dynamics.fast", "teacher.trpo.fast"]
-)
-def test_fast_flags_are_refused_since_the_stacked_engine_has_no_fast_path(flag):
-    def config(seed: int, **flags: bool) -> TeachingConfig:
-        return TeachingConfig.from_dict(
-            nest({**SMALL, "experiment": "mountaincar", "seed": seed, **flags})
-        )
+@pytest.mark.parametrize("experiment", ["mountaincar-power", "cartpole-polemass"])
+def test_without_the_ballast_a_lone_run_agrees_within_rounding(experiment):
+    """``ballast=False`` (interactive lone runs) changes only float rounding. In
+    the first epoch, before updates amplify it, every column agrees with the
+    exact run to 1e-5 relative (measured: about 1e-7), except the TRPO step's
+    KL: a mean of differences of nearly equal log-probabilities in float32,
+    whose cancellation turns 1e-7 into about 5e-3 relative, so it gets 2e-2."""
+    cfg = small(experiment, seed=3, epochs=1)
+    exact = without_wall_time(run(cfg, progress=False))
+    quick = without_wall_time(run(cfg, progress=False, ballast=False))
+    assert list(exact.columns) == list(quick.columns)
+    kl = ["policy_kl"]
+    pd.testing.assert_frame_equal(exact.drop(columns=kl), quick.drop(columns=kl),
+                                  check_exact=False, rtol=1e-5, atol=1e-7)  # fmt: skip
+    pd.testing.assert_frame_equal(exact[kl], quick[kl], check_exact=False, rtol=2e-2)
+    assert not exact.equals(quick)  # the ballast does change the bits
+    with pytest.raises(TypeError, match="ballast must be True or False"):
+        BatchLoop([cfg], ballast="no")
 
-    why = (
-        rf"member 1 of the batch sets '{flag}' = true, which the stacked engine ignores.*never used"
+
+def test_run_is_a_batch_of_one():
+    """``run(cfg)`` and ``run_batch([cfg])[0]`` are the same call, bit for bit."""
+    cfg = small("cartpole-polemass", seed=2, epochs=2)
+    pd.testing.assert_frame_equal(
+        without_wall_time(run(cfg, progress=False)),
+        without_wall_time(run_batch([cfg], progress=False)[0]),
+        check_exact=True,
     )
-    with pytest.raises(ValueError, match=why):
-        check_batchable([config(0), config(1, **{flag: True})])
-    with pytest.raises(ValueError, match=f"'{flag}'.*never used"):
-        run_batch([config(0, **{flag: True})], progress=False)
-    check_batchable([config(0), config(1, **{flag: False})])
-
-
-def test_ppo_fast_is_refused_too():
-    data = {**SMALL, "experiment": "mountaincar", "method": "ppo", "teacher.ppo.fast": True}
-    with pytest.raises(ValueError, match="'teacher.ppo.fast' = true.*never used"):
-        check_batchable([TeachingConfig.from_dict(nest(data))])
 
 
 @pytest.mark.parametrize("per_member", [(1,), (2,), (3,), (6,), (17,), (4, 4), (2, 8)])

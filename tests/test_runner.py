@@ -21,6 +21,7 @@ import pytest
 import torch
 
 from surprise_lib import lifetime, results, runner
+from surprise_lib.batching import BatchLoop
 from surprise_lib.cli import ShownStatus, main
 from surprise_lib.config import METHODS, PAPER_SETTINGS
 from surprise_lib.costs import (
@@ -29,7 +30,6 @@ from surprise_lib.costs import (
     estimate_seconds,
     measured_speeds,
     speed_key,
-    uses_fast_loops,
 )
 from surprise_lib.envs import EXPERIMENTS
 from surprise_lib.results import ResultsError, write_atomic
@@ -45,7 +45,7 @@ from surprise_lib.sweeps import (
     load_sweep,
     sweep_from_dict,
 )
-from surprise_lib.teaching import TeachingConfig, TeachingLoop, run
+from surprise_lib.teaching import TeachingConfig, run
 
 torch.set_num_threads(1)
 TINY = dict(epochs=4, batch_size=200)
@@ -158,11 +158,15 @@ def test_final_policies_are_the_trained_agents(tmp_path: Path) -> None:
     baseline has no Student, so keeps the Teacher's only)."""
     s = spec(seed=2)
     assert execute(s, tmp_path).status == "done"
-    loop = TeachingLoop(s.config)
+    loop = BatchLoop([s.config])
     for _ in range(s.config.epochs):
         loop.epoch()
     folder = tmp_path / s.path / "policies"
-    for name, module in (("teacher_final", loop.teacher.policy), ("student_final", loop.student)):
+    trained = loop.member_policies(0)
+    for name, module in (
+        ("teacher_final", trained["teacher"]),
+        ("student_final", trained["student"]),
+    ):
         saved = torch.load(folder / f"{name}.pt", weights_only=True)
         assert saved.keys() == module.state_dict().keys()
         assert all(torch.equal(saved[k], v) for k, v in module.state_dict().items())
@@ -193,7 +197,7 @@ def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> Non
     other = spec(seed=1)
     assert execute(other, tmp_path).message == "not started: its driver is gone"
     assert not (tmp_path / other.path).exists()
-    epoch = TeachingLoop.epoch
+    epoch = BatchLoop.epoch
     monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
 
     def driver_dies_after_one_epoch(loop):
@@ -201,14 +205,14 @@ def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> Non
         monkeypatch.setattr(lifetime._PROCESS, "driver_pid", -1)
         return row
 
-    monkeypatch.setattr(TeachingLoop, "epoch", driver_dies_after_one_epoch)
+    monkeypatch.setattr(BatchLoop, "epoch", driver_dies_after_one_epoch)
     stopped = execute(other, tmp_path)
     assert (stopped.status, stopped.message) == (
         "interrupted", "its driver is gone; resumes from its checkpoint"
     )  # fmt: skip
     assert results.read_manifest(tmp_path / other.path)["epochs_done"] == 1
     assert (tmp_path / other.path / runner.LOCK).exists()
-    monkeypatch.setattr(TeachingLoop, "epoch", epoch)
+    monkeypatch.setattr(BatchLoop, "epoch", epoch)
     monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
     assert execute(other, tmp_path).status == "done"
     pd.testing.assert_frame_equal(history(tmp_path / other.path), reference(other.config))
@@ -351,11 +355,10 @@ def test_checkpoint_of_another_config_is_refused(tmp_path: Path) -> None:
     stopped = RunSpec(TeachingConfig(**{**s.config.to_dict(), "eta0_student": 0.2}), "tiny")
     # Put another configuration's checkpoint in this run's folder.
     execute(RunSpec(stopped.config, "other"), tmp_path, RunOptions(checkpoint_every=1))
-    from surprise_lib.runfolder import checkpoint
-    from surprise_lib.teaching import TeachingLoop
+    from surprise_lib.executor import CHECKPOINT, save_checkpoint
 
     run_dir.mkdir(parents=True)
-    checkpoint(run_dir, stopped, TeachingLoop(stopped.config))
+    save_checkpoint(run_dir / CHECKPOINT, [stopped], BatchLoop([stopped.config]))
     outcome = execute(s, tmp_path)
     assert outcome.status == "failed"
     assert "another configuration" in outcome.message and "restart" in outcome.message
@@ -375,16 +378,14 @@ def test_a_folder_of_another_configuration_is_refused(tmp_path: Path) -> None:
 
 
 def test_a_failing_run_is_recorded_and_the_others_finish(tmp_path: Path, monkeypatch) -> None:
-    from surprise_lib.teaching import TeachingLoop
-
-    original = TeachingLoop.epoch
+    original = BatchLoop.epoch
 
     def epoch(self):
-        if self.cfg.seed == 1 and len(self.rows) == 2:
+        if self.configs[0].seed == 1 and self.epochs_done == 2:
             raise RuntimeError("injected failure")
         return original(self)
 
-    monkeypatch.setattr(TeachingLoop, "epoch", epoch)
+    monkeypatch.setattr(BatchLoop, "epoch", epoch)
     specs = [spec(0), spec(1), spec(2)]
     outcomes = {o.path: o.status for o in run_all(specs, tmp_path)}
     assert sorted(outcomes.values()) == ["done", "done", "failed"]
@@ -552,7 +553,6 @@ def test_named_sweeps_expand_and_share_folders() -> None:
         }
         assert len(cells) == 25 and (paper.eta0_teacher, paper.eta0_student) in cells
         assert (0.0, 0.0) in cells and (10 * paper.eta0_teacher, 10 * paper.eta0_student) in cells
-    assert all(s.config.dynamics.fast and not s.config.teacher.trpo.fast for s in grid)
     # No two named sweeps put different configurations in one folder.
     by_path: dict[Path, TeachingConfig] = {}
     for name in SWEEPS:
@@ -609,39 +609,23 @@ def test_a_variant_limited_to_methods_and_its_bad_forms() -> None:
 
 
 def test_cost_estimate_follows_the_measured_speeds() -> None:
-    """A run's estimate is its Teacher steps over the speed measured for its task,
-    method and loops; a configuration with no measurement of its own (some loops
-    fast, or fast loops for surprise) gets its method's default-path speed; a
-    given speed of this machine's runs wins over the table."""
+    """A run's estimate is its Teacher steps over the speed measured for its task
+    and method; a given speed of this machine's runs wins over the table."""
 
     def config(experiment: str, method: str = "ours", **changes) -> TeachingConfig:
         base = {"experiment": experiment, "method": method, "epochs": 10, "batch_size": 500}
         return TeachingConfig.from_dict(nest({**base, **changes}))
 
-    loops = {"teacher.value.fast": True, "student.fast": True, "dynamics.fast": True}
-    plain, some = config("cartpole-xlimit"), config("cartpole-xlimit", **{"dynamics.fast": True})
-    fast = config("cartpole-xlimit", **loops)
-    assert uses_fast_loops(fast) and not uses_fast_loops(plain) and not uses_fast_loops(some)
-    assert all(uses_fast_loops(s.config) for s in SWEEPS["eta-grid"].runs())
+    plain = config("cartpole-xlimit")
     table = MEASURED_STEPS_PER_SECOND
-    rate, fast_rate = (table[(plain.env_id, "ours", f)] for f in (False, True))
-    assert estimate_seconds(plain) == pytest.approx(10 * 500 / rate)
-    assert estimate_seconds(some) == estimate_seconds(plain)
-    assert estimate_seconds(fast) == pytest.approx(10 * 500 / fast_rate)
-    assert estimate_seconds(fast) < estimate_seconds(plain)
-    surprise, surprise_fast = (
-        config("cartpole", "surprise"),
-        config("cartpole", "surprise", **loops),
-    )
-    assert estimate_seconds(surprise_fast) == estimate_seconds(surprise)
-    assert estimate_seconds(surprise) == pytest.approx(
-        5000 / table[(plain.env_id, "surprise", False)]
-    )
+    assert estimate_seconds(plain) == pytest.approx(10 * 500 / table[(plain.env_id, "ours")])
+    surprise = config("cartpole", "surprise")
+    assert estimate_seconds(surprise) == pytest.approx(5000 / table[(plain.env_id, "surprise")])
     trpo, ppo = config("cartpole", "trpo"), config("cartpole", "ppo")
     assert estimate_seconds(trpo) < estimate_seconds(ppo)  # the methods' own speeds
     mine = {speed_key(plain): (250.0, 3)}
     assert estimate_seconds(plain, mine) == pytest.approx(20.0)
-    assert estimate_seconds(fast, mine) == estimate_seconds(fast)
+    assert estimate_seconds(surprise, mine) == estimate_seconds(surprise)
 
 
 def test_the_speed_table_is_the_committed_runs_median() -> None:
@@ -653,7 +637,7 @@ def test_the_speed_table_is_the_committed_runs_median() -> None:
     for key, (speed, runs) in measured.items():
         assert runs >= 5 and MEASURED_STEPS_PER_SECOND[key] == 50 * round(speed / 50), key
     envs = {EXPERIMENTS[e].env_id for e in EXPERIMENTS}
-    assert {(e, m, False) for e in envs for m in METHODS} <= set(MEASURED_STEPS_PER_SECOND)
+    assert {(e, m) for e in envs for m in METHODS} <= set(MEASURED_STEPS_PER_SECOND)
 
 
 def test_measured_speeds_come_from_finished_runs_on_one_cpu(tmp_path: Path, capsys) -> None:
@@ -771,16 +755,16 @@ def test_the_eta_grid_as_a_sweep_file_is_the_named_one() -> None:
 def test_a_resumed_run_says_from_which_epoch(tmp_path: Path, monkeypatch, capsys) -> None:
     s = spec(seed=4)
     monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
-    epoch = TeachingLoop.epoch
+    epoch = BatchLoop.epoch
 
     def stop_after_two(loop):
         row = epoch(loop)
-        if len(loop.rows) == 2:
+        if loop.epochs_done == 2:
             lifetime._PROCESS.stop.set()
         return row
 
     with monkeypatch.context() as m:
-        m.setattr(TeachingLoop, "epoch", stop_after_two)
+        m.setattr(BatchLoop, "epoch", stop_after_two)
         assert execute(s, tmp_path).status == "interrupted"
     monkeypatch.setattr(lifetime, "_PROCESS", lifetime._Process())
     capsys.readouterr()

@@ -14,9 +14,9 @@ import pandas as pd
 import pytest
 
 from surprise_lib import backends, lifetime, results, runner
+from surprise_lib.batching import BatchLoop
 from surprise_lib.runner import RunOptions, run_all
 from surprise_lib.sweeps import Sweep, Variant
-from surprise_lib.teaching import TeachingLoop
 
 TINY = Sweep(
     "tiny",
@@ -101,8 +101,8 @@ def test_gather_resumes_on_another_node_and_skips_what_the_driver_has(
     nodes = RemoteNodes(tmp_path / "nodes")
     monkeypatch.setattr(backends, "ray_tasks", nodes)
     epochs = []
-    epoch = TeachingLoop.epoch
-    monkeypatch.setattr(TeachingLoop, "epoch", lambda loop: epochs.append(1) or epoch(loop))
+    epoch = BatchLoop.epoch
+    monkeypatch.setattr(BatchLoop, "epoch", lambda loop: epochs.append(1) or epoch(loop))
     gather = RunOptions(gather=True)
     outcomes = run_all([spec], driver, backend="ray", workers=2, options=gather)
     assert [o.status for o in outcomes] == ["done"]
