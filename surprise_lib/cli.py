@@ -55,8 +55,8 @@ class RunCommand:
 @dataclass
 class SweepCommand:
     """Run a named sweep (fig1, fig2, fig3, fig4, model-fidelity, cartpole-angle,
-    cartpole-track, halfcheetah-reward, eta-grid, smoke) or a .toml/.json sweep file, in
-    parallel, resuming whatever was already done."""
+    cartpole-track, halfcheetah-reward, eta-grid, eta-grid-engine, smoke) or a .toml/.json
+    sweep file, in parallel, resuming whatever was already done."""
 
     sweep: tyro.conf.Positional[str]
     """a sweep name or a .toml/.json file"""

@@ -21,9 +21,10 @@ import numpy as np
 import pandas as pd
 from matplotlib.patches import Rectangle
 from PIL import Image, PngImagePlugin
+from scipy.stats import t as t_dist
 
 from surprise_lib import checks, figure_text, plots
-from surprise_lib.analysis import compare, per_seed
+from surprise_lib.analysis import compare, per_seed, wilson_interval
 from surprise_lib.envs import EPISODE_STEPS, EXPERIMENTS, MOUNTAINCAR
 from surprise_lib.results import ResultsError, load
 from surprise_lib.sweeps import ETA_MULTIPLIERS, eta_grid_values
@@ -33,14 +34,20 @@ __all__ = [
     "cell_figure",
     "final_returns",
     "final_table",
+    "goal_shares",
     "goal_table",
+    "GRIDS",
     "grid_runs",
+    "differs_from_paper",
     "png",
     "pooled",
 ]
 
-# A grid variant's folder name, as the eta-grid sweep writes it.
-_LABEL = re.compile(r"eta0_teacher=[0-9.e+-]+,eta0_student=[0-9.e+-]+")
+# A grid variant's folder name, as each grid's sweep writes it: the closed 3-seed
+# grid of the retired fast loops (sweep eta-grid), and the 10-seed grid of the
+# one engine (sweep eta-grid-engine), each a code version of its own.
+_CELL = r"eta0_teacher=[0-9.e+-]+,eta0_student=[0-9.e+-]+"
+GRIDS = {"3-seed": re.compile(_CELL), "engine": re.compile("engine," + _CELL)}
 LAST = 20  # epochs averaged per run: the book's statistic, as in chapters 8-10
 #: The width in CSS px at which chapter 11's sliders show a cell's image at a
 #: 1280 px window: the widget box stretches the image to the cell's output
@@ -52,18 +59,20 @@ SHOWN_PX = 684
 _FIGSIZE = (SHOWN_PX / 72, 7.0)
 _DPI = 72
 _TEXT_PT = 10.0  # the cells' values and the heat maps' tick labels
+_SMALL_PT = 9.0  # the cells' intervals, at 9 px the least legible size
 
 
-def grid_runs(root: str | os.PathLike, experiment: str) -> pd.DataFrame:
-    """Every finished eta-grid run of ``experiment`` under the results folder
-    ``root``: the long table of :func:`surprise_lib.results.load` (one row per
-    epoch and run; ``run`` relative to ``root``) with float columns
-    ``eta0_teacher`` and ``eta0_student``.
+def grid_runs(root: str | os.PathLike, experiment: str, grid: str = "3-seed") -> pd.DataFrame:
+    """Every finished run of one eta grid (:data:`GRIDS`) for ``experiment``
+    under the results folder ``root``: the long table of
+    :func:`surprise_lib.results.load` (one row per epoch and run; ``run``
+    relative to ``root``) with float columns ``eta0_teacher`` and ``eta0_student``.
 
     An experiment with no grid runs yet gives an empty table, so a reader
     whose sweep is half done still sees the cells that exist.
     """
     checks.one_of("experiment", experiment, EXPERIMENTS)
+    label = GRIDS[checks.one_of("grid", grid, GRIDS)]
     folder = Path(root, experiment, "ours")
     try:
         table = load(folder) if folder.is_dir() else pd.DataFrame()
@@ -72,7 +81,7 @@ def grid_runs(root: str | os.PathLike, experiment: str) -> pd.DataFrame:
             raise
         table = pd.DataFrame()
     if not table.empty:
-        table = table[table.variant.str.fullmatch(_LABEL)].copy()
+        table = table[table.variant.str.fullmatch(label)].copy()
     if table.empty:  # no runs, or only other sweeps' runs of this experiment
         columns = ["experiment", "variant", "run", "seed", "epoch", "eta0_teacher", "eta0_student"]
         return pd.DataFrame(columns=columns)
@@ -84,16 +93,61 @@ def grid_runs(root: str | os.PathLike, experiment: str) -> pd.DataFrame:
 
 def final_returns(runs: pd.DataFrame, column: str) -> pd.DataFrame:
     """Per cell of the grid: ``mean``, ``std`` and ``seeds`` of ``column``
-    averaged over each run's last 20 epochs (index eta0_teacher, eta0_student)."""
+    averaged over each run's last 20 epochs, and ``low`` and ``high``, the
+    mean's t 95 % interval (NaN for one seed); index eta0_teacher, eta0_student."""
     if runs.empty:
         index = pd.MultiIndex.from_arrays([[], []], names=["eta0_teacher", "eta0_student"])
-        return pd.DataFrame(columns=["mean", "std", "seeds"], index=index)
+        return pd.DataFrame(columns=["mean", "std", "seeds", "low", "high"], index=index)
     stats = (
         _per_run(runs, column)
         .groupby(["eta0_teacher", "eta0_student"])["value"]
         .agg(["mean", "std", "count"])
+        .rename(columns={"count": "seeds"})
     )
-    return stats.rename(columns={"count": "seeds"})
+    n = stats.seeds.to_numpy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        half = t_dist.ppf(0.975, np.where(n > 1, n - 1, np.nan)) * stats["std"] / np.sqrt(n)
+    return stats.assign(low=stats["mean"] - half, high=stats["mean"] + half)
+
+
+def goal_shares(runs: pd.DataFrame, column: str = "teacher_return") -> pd.DataFrame:
+    """Per cell: ``seeds``, how many ``reached`` the goal (final ``column``
+    above 0), their ``share`` and its Wilson 95 % interval ``low`` to ``high``."""
+    if runs.empty:
+        return pd.DataFrame(columns=["seeds", "reached", "share", "low", "high"])
+    per_run = _per_run(runs, column)
+    cells = per_run.assign(reached=per_run.value > 0).groupby(["eta0_teacher", "eta0_student"])
+    table = cells.reached.agg(seeds="count", reached="sum")
+    pairs = zip(table.reached, table.seeds, strict=True)
+    bounds = [wilson_interval(int(k), int(n)) for k, n in pairs]
+    return table.assign(
+        share=table.reached / table.seeds,
+        low=[b[0] for b in bounds],
+        high=[b[1] for b in bounds],
+    )
+
+
+def differs_from_paper(finals: pd.DataFrame, experiment: str) -> pd.Series:
+    """Per cell of ``finals`` (:func:`final_returns`): whether it differs from
+    the paper's cell, that is, whether Welch's 95 % interval of the difference
+    of their means excludes 0. False where either cell has fewer than two
+    seeds, where both have no spread, and for the paper's cell itself.
+
+    (A cell's own interval against the paper's cell's mean would call two
+    cells different whenever one has no spread, as a cell whose every seed
+    reached MountainCar's flag has none.)"""
+    etas_t, etas_s = eta_grid_values(experiment)
+    paper = (etas_t[ETA_MULTIPLIERS.index(1.0)], etas_s[ETA_MULTIPLIERS.index(1.0)])
+    if finals.empty or paper not in finals.index:
+        return pd.Series(False, index=finals.index, dtype=bool)
+    ref = finals.loc[paper]
+    n, var = finals.seeds.astype(float), finals["std"].astype(float) ** 2
+    a, b = var / n, float(ref["std"]) ** 2 / float(ref.seeds)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        df = (a + b) ** 2 / (a**2 / (n - 1) + b**2 / (float(ref.seeds) - 1))
+        half = t_dist.ppf(0.975, df) * np.sqrt(a + b)
+    gap = (finals["mean"] - float(ref["mean"])).abs()
+    return ((gap > half) & np.isfinite(half) & (n > 1) & (float(ref.seeds) > 1)).astype(bool)
 
 
 def _per_run(runs: pd.DataFrame, column: str) -> pd.DataFrame:
@@ -170,11 +224,20 @@ def _heat_map(ax, finals: pd.DataFrame, experiment: str, cell, title: str, cmap:
     top = _top(experiment)
     ax.set_facecolor("0.92")  # cells not run yet
     ax.imshow(grid, cmap=cmap, origin="lower", aspect="auto", vmin=0.0, vmax=top)
+    excluded = differs_from_paper(finals, experiment)
     for (i, j), value in np.ndenumerate(grid):
-        text, colour = ("not run", "0.4") if np.isnan(value) else (f"{value:.0f}", "black")
-        if value > 0.6 * top:
-            colour = "white"
-        ax.text(j, i, text, ha="center", va="center", fontsize=_TEXT_PT, color=colour)
+        colour = "white" if value > 0.6 * top else "black"
+        if np.isnan(value):
+            ax.text(j, i, "not run", ha="center", va="center", fontsize=_TEXT_PT, color="0.4")
+            continue
+        key = (etas_t[i], etas_s[j])
+        star = "*" if excluded.get(key, False) else ""
+        ax.text(j, i + 0.12, f"{value:.0f}{star}", ha="center", va="center",
+                fontsize=_TEXT_PT, color=colour, weight="bold")  # fmt: skip
+        low, high = finals.loc[key, ["low", "high"]]
+        if np.isfinite(low) and high > low:  # no interval for one seed or no spread
+            ax.text(j, i - 0.25, f"{max(low, 0):.0f}–{min(high, top):.0f}", ha="center",
+                    va="center", fontsize=_SMALL_PT, color=colour)  # fmt: skip
     i, j = etas_t.index(cell[0]), etas_s.index(cell[1])
     ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="black", lw=2.5))
     paper = ETA_MULTIPLIERS.index(1.0)  # the paper's weights: a dashed inner outline
@@ -185,6 +248,18 @@ def _heat_map(ax, finals: pd.DataFrame, experiment: str, cell, title: str, cmap:
     ax.set(xlabel="η0_S (Student's surprise weight)", ylabel="η0_T (Teacher's surprise weight)")
     ax.set_title(title)
     ax.grid(False)
+
+
+_KEY = "solid: shown cell; dashed: paper's\n*: differs from the paper's cell (95 %)"
+
+
+def _seeds_text(seeds: pd.Series) -> str:
+    """'3 seeds a cell', '3–10 seeds a cell' or 'no runs yet'."""
+    if seeds.empty:
+        return "no runs yet"
+    low, high = int(seeds.min()), int(seeds.max())
+    many = f"{low}" if low == high else f"{low}–{high}"
+    return f"{many} seed{'s' if high > 1 else ''} a cell"
 
 
 def _top(experiment: str) -> float:
@@ -231,7 +306,7 @@ def cell_figure(
         (axes[1], "student_return", "Student", "Reds"),
         (axes[2], "teacher_return", "Teacher", "Blues"),
     ):
-        title = f"{who}'s final return\n(solid: shown cell, dashed: paper's)"
+        title = f"{who}'s final return, {_seeds_text(finals[column].seeds)}\n" + _KEY
         _heat_map(ax, finals[column], experiment, cell, title, cmap)
     fig.tight_layout()
     return fig

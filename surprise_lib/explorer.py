@@ -30,12 +30,13 @@ import ipywidgets as w
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from scipy.stats import t as t_dist
 
 from surprise_lib import checks, plots
 from surprise_lib.batching import BatchLoop
 from surprise_lib.config import TeachingConfig
-from surprise_lib.envs import EXPERIMENTS
-from surprise_lib.eta_grid import LAST, cell_figure, final_returns, grid_runs, png
+from surprise_lib.envs import EXPERIMENTS, MOUNTAINCAR
+from surprise_lib.eta_grid import LAST, cell_figure, final_returns, goal_shares, grid_runs, png
 from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, ETA_MULTIPLIERS, eta_grid_values
 from surprise_lib.training import train
 
@@ -49,22 +50,42 @@ __all__ = ["LIVE_MAX_STEPS", "grid_explorer", "live_config", "live_control", "li
 LIVE_MAX_STEPS = 120_000
 
 
+def _interval(row: pd.Series) -> str:
+    """'42 (95 % interval 0 to 131)', or the mean alone for one seed or no spread."""
+    if not np.isfinite(row["low"]) or row["high"] <= row["low"]:
+        return f"{row['mean']:.1f}"
+    return f"{row['mean']:.1f} (95 % interval {row['low']:.1f} to {row['high']:.1f})"
+
+
 def _caption(finals: dict[str, pd.DataFrame], experiment: str, cell: tuple[float, float]) -> str:
+    """The cell's final returns with their intervals and its number of seeds;
+    on MountainCar also the share of Teachers at the flag, with its Wilson interval."""
     student, teacher = finals["student_return"], finals["teacher_return"]
     head = f"<b>{experiment}</b>: η0_T = {cell[0]:g}, η0_S = {cell[1]:g}"
     if cell not in student.index:
         return f"{head}: not run yet"
     s, t = student.loc[cell], teacher.loc[cell]
-    return (
-        f"{head}: Student {s['mean']:.1f} ± {s['std']:.1f}, Teacher {t['mean']:.1f} ± "
-        f"{t['std']:.1f} (final return, mean ± std over {int(s['seeds'])} seeds)"
+    seeds = int(s["seeds"])
+    text = (
+        f"{head}, {seeds} seed{'s' if seeds > 1 else ''}: final return of the Student "
+        f"{_interval(s)}, of the Teacher {_interval(t)}"
     )
+    goal = finals.get("goal")
+    if goal is not None and cell in goal.index:
+        g = goal.loc[cell]
+        text += (
+            f"; Teachers at the flag {int(g['reached'])} of {int(g['seeds'])} "
+            f"({100 * g['low']:.0f} to {100 * g['high']:.0f} %, Wilson 95 %)"
+        )
+    return text
 
 
 def _experiment_panel(runs: pd.DataFrame, experiment: str) -> w.VBox:
     etas_t, etas_s = eta_grid_values(experiment)
     start = (ETA_MULTIPLIERS.index(1.0),) * 2  # the paper's cell
     finals = {c: final_returns(runs, c) for c in ("student_return", "teacher_return")}
+    if EXPERIMENTS[experiment].env_id == MOUNTAINCAR:
+        finals["goal"] = goal_shares(runs)
     # The labels are maths, typeset by MathJax in the book and in JupyterLab.
     slider_t, slider_s = (
         w.SelectionSlider(
@@ -95,15 +116,18 @@ def _experiment_panel(runs: pd.DataFrame, experiment: str) -> w.VBox:
 
 
 def grid_explorer(
-    root: str | os.PathLike, experiments: tuple[str, ...] = ETA_GRID_EXPERIMENTS
+    root: str | os.PathLike,
+    experiments: tuple[str, ...] = ETA_GRID_EXPERIMENTS,
+    grid: str = "3-seed",
 ) -> w.VBox:
-    """Sliders over the eta grid's runs under ``root`` that work without a kernel.
+    """Sliders over one eta grid's runs (:data:`~surprise_lib.eta_grid.GRIDS`)
+    under ``root`` that work without a kernel.
 
     A selector picks the experiment; the sliders snap to its grid's values
     and start at the paper's cell. Each cell shows its learning curves and
     the grid's heat maps with the cell outlined (:func:`~surprise_lib.eta_grid.cell_figure`).
     """
-    panels = [_experiment_panel(grid_runs(root, e), e) for e in experiments]
+    panels = [_experiment_panel(grid_runs(root, e, grid), e) for e in experiments]
     chooser = w.Dropdown(options=list(experiments), index=0, description="experiment")
     stack = w.Stack(panels, selected_index=0)
     w.jslink((chooser, "index"), (stack, "selected_index"))
@@ -185,7 +209,8 @@ def _nearest_cell(experiment: str, cell: tuple[float, float]) -> tuple[float, fl
 def live_figure(history: pd.DataFrame, cfg: TeachingConfig, grid: pd.DataFrame) -> plt.Figure:
     """A live run's curves (solid: the mean over its seeds, with their range
     shaded when there are several), with the grid's nearest cell (dashed, mean
-    over its seeds) when ``grid`` holds runs of the same experiment."""
+    over its seeds, hatched: its 95 % interval) when ``grid`` holds runs of
+    the same experiment."""
     fig, ax = plt.subplots(figsize=(8, 4.2), layout="constrained")
     agents = (
         ("teacher_return", plots.TEACHER, "Teacher"),
@@ -205,10 +230,16 @@ def live_figure(history: pd.DataFrame, cfg: TeachingConfig, grid: pd.DataFrame) 
         cell = _nearest_cell(cfg.experiment, (cfg.eta0_teacher, cfg.eta0_student))
         rows = grid[(grid.eta0_teacher == cell[0]) & (grid.eta0_student == cell[1])]
         rows = rows[rows.epoch <= max(cfg.epochs, 1)]
+        n = rows.seed.nunique() if "seed" in rows else 0
         for column, colour, who in agents:
-            mean = rows.groupby("epoch")[column].mean()
-            label = f"{who}, grid η0_T = {cell[0]:g}, η0_S = {cell[1]:g}"
+            by_epoch = rows.groupby("epoch")[column]
+            mean = by_epoch.mean()
+            label = f"{who}, grid η0_T = {cell[0]:g}, η0_S = {cell[1]:g} ({n} seeds)"
             ax.plot(mean.index, mean.values, color=colour, ls="--", lw=1.2, label=label)
+            if n > 1:  # the grid cell's t 95 % interval of the mean, epoch by epoch
+                half = t_dist.ppf(0.975, n - 1) * by_epoch.std() / np.sqrt(n)
+                ax.fill_between(mean.index, mean - half, mean + half, color=colour, alpha=0.08,
+                                hatch="//", lw=0)  # fmt: skip
     title = f"{cfg.experiment}, η0_T = {cfg.eta0_teacher:g}, η0_S = {cfg.eta0_student:g}"
     ax.set(xlim=(0, cfg.epochs), xlabel="epoch", ylabel="mean episode return", title=title)
     # Below the axes at the text's size: scaled to the page, it stays legible.

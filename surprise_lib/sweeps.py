@@ -1,13 +1,9 @@
 """Sweeps as data: experiments x methods x seeds x setting variants.
 
-A :class:`Sweep` expands into :class:`RunSpec`\\ s, one per run, each with
-its full :class:`~surprise_lib.teaching.TeachingConfig` and the folder it
-writes to, ``<experiment>/<method>/<variant>/seed<k>``. Sweeps share that
-layout, so a run that two sweeps ask for (Fig. 2's MountainCar runs are also
-the model-fidelity study's) is computed once.
-
-The paper's figures are named sweeps (:data:`SWEEPS`); a sweep can also be
-given as a small TOML or JSON file::
+A :class:`Sweep` expands into :class:`RunSpec`\\ s, one per run, each with its
+config and folder, ``<experiment>/<method>/<variant>/seed<k>``; a run that two
+sweeps ask for is computed once. The paper's figures are named sweeps
+(:data:`SWEEPS`); a sweep can also be a small TOML or JSON file::
 
     name = "my-students"
     experiments = ["cartpole"]
@@ -183,12 +179,13 @@ def eta_grid_values(experiment: str) -> tuple[tuple[float, ...], tuple[float, ..
     return scale(paper.eta0_teacher), scale(paper.eta0_student)
 
 
-def _eta_variants(experiment: str) -> tuple[Variant, ...]:
+def _eta_variants(experiment: str, prefix: str = "") -> tuple[Variant, ...]:
+    """The grid's cells; a ``prefix`` (``engine,``) keeps another grid apart."""
     etas_t, etas_s = eta_grid_values(experiment)
+    cells = [(t, s) for t in etas_t for s in etas_s]
+    label = prefix + "eta0_teacher={:g},eta0_student={:g}"
     return tuple(
-        Variant(f"eta0_teacher={t:g},eta0_student={s:g}", {"eta0_teacher": t, "eta0_student": s})
-        for t in etas_t
-        for s in etas_s
+        Variant(label.format(t, s), {"eta0_teacher": t, "eta0_student": s}) for t, s in cells
     )
 
 
@@ -275,6 +272,14 @@ SWEEPS: dict[str, Sweep] = {
             (0, 1, 2),
             variants_by_experiment={e: _eta_variants(e) for e in ETA_GRID_EXPERIMENTS},
             description="the two surprise weights on a grid (chapter 11)",
+        ),
+        Sweep(
+            "eta-grid-engine",
+            ETA_GRID_EXPERIMENTS,
+            ("ours",),
+            tuple(range(10)),
+            variants_by_experiment={e: _eta_variants(e, "engine,") for e in ETA_GRID_EXPERIMENTS},
+            description="the eta grid at 10 seeds a cell, on the one engine (chapter 11)",
         ),
         Sweep(
             "smoke",

@@ -76,6 +76,90 @@ def test_final_returns_are_the_seed_mean_of_each_runs_last_epochs(grid_root: Pat
     assert eta_grid.final_returns(runs.iloc[:0], "student_return").empty
 
 
+def test_a_cells_interval_is_the_t_interval_of_its_seeds_mean(grid_root: Path) -> None:
+    from scipy import stats
+
+    runs = eta_grid.grid_runs(grid_root, EXPERIMENT)
+    finals = eta_grid.final_returns(runs, "teacher_return")
+    by_seed = per_seed(runs, "teacher_return", eta_grid.LAST)
+    for t, s in CELLS:
+        values = by_seed.xs(f"eta0_teacher={t:g},eta0_student={s:g}", level="variant")
+        if values.std() > 0:
+            low, high = stats.t.interval(0.95, len(values) - 1, values.mean(), stats.sem(values))
+            assert finals.loc[(t, s), ["low", "high"]].tolist() == pytest.approx([low, high])
+        else:  # no spread: the interval is the mean itself
+            assert finals.loc[(t, s), "low"] == pytest.approx(finals.loc[(t, s), "high"])
+    one = eta_grid.final_returns(runs[runs.seed == 0], "teacher_return")
+    assert one.low.isna().all() and one.high.isna().all()  # one seed: no interval
+
+
+def test_goal_shares_count_seeds_at_the_goal_with_wilson_intervals() -> None:
+    runs = pd.DataFrame({
+        "experiment": EXPERIMENT, "method": "ours", "variant": "v", "seed": [0, 1, 2, 3],
+        "epoch": 0, "teacher_return": [100.0, 0.0, 50.0, 0.0],
+        "eta0_teacher": 0.01, "eta0_student": 0.05,
+    })  # fmt: skip
+    shares = eta_grid.goal_shares(runs)
+    row = shares.loc[(0.01, 0.05)]
+    assert (row.seeds, row.reached, row.share) == (4, 2, 0.5)
+    # Wilson's 95 % interval of 2 of 4, by its closed form.
+    z, n, p = 1.959964, 4, 0.5
+    centre, half = (p + z**2 / (2 * n)), z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2))
+    expected = [(centre - half) / (1 + z**2 / n), (centre + half) / (1 + z**2 / n)]
+    assert [row.low, row.high] == pytest.approx(expected, abs=1e-5)
+    assert eta_grid.goal_shares(runs.iloc[:0]).empty
+
+
+def _finals(cells: dict) -> pd.DataFrame:
+    index = pd.MultiIndex.from_tuples(list(cells), names=["eta0_teacher", "eta0_student"])
+    return pd.DataFrame(list(cells.values()), index=index, columns=["mean", "std", "seeds"])
+
+
+def test_cells_that_differ_from_the_papers_are_those_welch_sets_apart() -> None:
+    from scipy import stats
+
+    paper = (ETAS_T[2], ETAS_S[2])
+    finals = _finals({
+        paper: (50.0, 10.0, 10), (ETAS_T[0], ETAS_S[0]): (80.0, 10.0, 10),
+        (ETAS_T[1], ETAS_S[1]): (55.0, 10.0, 10), (ETAS_T[3], ETAS_S[3]): (100.0, 0.0, 10),
+        (ETAS_T[4], ETAS_S[4]): (95.0, 1.0, 1),
+    })  # fmt: skip
+    marked = eta_grid.differs_from_paper(finals, EXPERIMENT)
+    assert marked.to_dict() == {
+        paper: False, (ETAS_T[0], ETAS_S[0]): True, (ETAS_T[1], ETAS_S[1]): False,
+        (ETAS_T[3], ETAS_S[3]): True, (ETAS_T[4], ETAS_S[4]): False,
+    }  # fmt: skip
+    # The same decision as scipy's Welch test at 5 % from the same moments.
+    ref = finals.loc[paper]
+    for cell, row in finals.drop(paper).iterrows():
+        if row.seeds > 1:
+            a, b = (row["mean"], row["std"], row.seeds), (ref["mean"], ref["std"], ref.seeds)
+            p = stats.ttest_ind_from_stats(*a, *b, equal_var=False).pvalue
+            assert marked[cell] == (p < 0.05), cell
+    # Both without spread: nothing to test; no paper's cell: nothing marked.
+    flat = _finals({paper: (100.0, 0.0, 3), (ETAS_T[0], ETAS_S[0]): (0.0, 0.0, 3)})
+    assert not eta_grid.differs_from_paper(flat, EXPERIMENT).any()
+    assert not eta_grid.differs_from_paper(finals.drop(paper), EXPERIMENT).any()
+
+
+def test_the_engine_grid_keeps_folders_of_its_own(tmp_path: Path) -> None:
+    from surprise_lib.sweeps import SWEEPS
+
+    old, new = SWEEPS["eta-grid"], SWEEPS["eta-grid-engine"]
+    assert not old.paths() & new.paths()
+    assert new.seeds == tuple(range(10)) and len(new.runs()) == 500
+    cell = (ETAS_T[2], ETAS_S[2])
+    spec = next(r for r in new.runs() if r.config.experiment == EXPERIMENT and r.config.seed == 0
+                and (r.config.eta0_teacher, r.config.eta0_student) == cell)  # fmt: skip
+    tiny = replace(spec, config=replace(spec.config, epochs=1, batch_size=200))
+    assert execute(tiny, tmp_path).status == "done"
+    assert eta_grid.grid_runs(tmp_path, EXPERIMENT).empty  # not the 3-seed grid's
+    engine = eta_grid.grid_runs(tmp_path, EXPERIMENT, grid="engine")
+    assert set(zip(engine.eta0_teacher, engine.eta0_student, strict=True)) == {cell}
+    with pytest.raises(ValueError, match="grid"):
+        eta_grid.grid_runs(tmp_path, EXPERIMENT, grid="fast")
+
+
 def test_tables_of_the_grid(grid_root: Path) -> None:
     runs = eta_grid.grid_runs(grid_root, EXPERIMENT)
     finals = eta_grid.final_returns(runs, "teacher_return")
@@ -155,8 +239,8 @@ def test_grid_explorer_links_sliders_to_every_cell_in_the_browser(grid_root: Pat
         caption, image = start.children
         assert bytes(image.value).startswith(b"\x89PNG")
         if name == EXPERIMENT:
-            assert f"η0_T = {etas_t[2]:g}, η0_S = {etas_s[2]:g}: Student" in caption.value
-            assert "over 2 seeds" in caption.value
+            assert f"η0_T = {etas_t[2]:g}, η0_S = {etas_s[2]:g}, 2 seeds: final" in caption.value
+            assert "Teachers at the flag" in caption.value and "Wilson 95 %" in caption.value
         else:
             assert caption.value.endswith("not run yet")
 
