@@ -105,8 +105,10 @@ class Member:
 
 
 def sampler(configs: list[TeachingConfig], members: list[Member], agent: str) -> StackedSampler:
+    """``agent``'s sampler for the real members (the first ``len(configs)``):
+    the ballast steps no environment of its own (see :class:`BatchLoop`)."""
     cfg = configs[0]
-    seeds = [m.seeds(agent) for m in members]
+    seeds = [m.seeds(agent) for m in members[: len(configs)]]
     kwargs = cfg.teacher_env_kwargs if agent == "teacher" else cfg.student_env_kwargs
     return StackedSampler(
         cfg.env_id, cfg.num_envs, kwargs, [a for a, _ in seeds], [r for _, r in seeds]

@@ -118,10 +118,19 @@ class BatchLoop:
         return policies
 
     # ------------------------------------------------------------------ one epoch
+    def _collect(self, sampler, policy: StackedPolicy) -> list[Batch]:
+        """The real members' batches, and the first's again for the ballast.
+
+        The ballast only has to hold its tensor positions: no value of its
+        ever reaches a real member's arithmetic, so it learns from the first
+        member's experience instead of stepping environments of its own."""
+        batches = sampler.collect(policy, self.steps_per_env)
+        return batches + batches[:1] * (len(self.members) - len(batches))
+
     def epoch(self) -> list[dict[str, float]]:
         """One epoch of every member; returns (and records) the real members' rows."""
         ms = self.members
-        batches = self.teacher_sampler.collect(self.teacher, self.steps_per_env)
+        batches = self._collect(self.teacher_sampler, self.teacher)
         rows = [
             self._teacher_row(len(r), m, b) for r, m, b in zip(self.rows, ms, batches, strict=True)
         ]
@@ -242,7 +251,7 @@ class BatchLoop:
         cfg = self.settings
         generators = [m.clone_generator for m in self.members]
         losses = clone_students(self.student, self.bc_optimizer, obs, act, cfg.student, generators)
-        batches = self.student_sampler.collect(self.student, self.steps_per_env)
+        batches = self._collect(self.student_sampler, self.student)
         self.student_model.fit(*(_stack(batches, n) for n in ("obs", "env_act", "next_obs")))
         self.student_fitted = True
         for m, (member, batch, row) in enumerate(zip(self.members, batches, rows, strict=True)):

@@ -23,13 +23,17 @@ from surprise_lib.rollout import Batch, env_action, make_vec_env
 from surprise_lib.stacked import StackedMLP, StackedPolicy, tanh
 
 
-def numpy_stacked_mlp(net: StackedMLP) -> Callable[[np.ndarray], np.ndarray]:
+def numpy_stacked_mlp(
+    net: StackedMLP, members: int | None = None
+) -> Callable[[np.ndarray], np.ndarray]:
     """A numpy copy of a tanh :class:`~surprise_lib.stacked.StackedMLP`'s forward
-    pass, (M, n, in) -> (M, n, out), with the weights as they are now."""
+    pass for its first ``members`` members (all by default), (M, n, in) ->
+    (M, n, out), with the weights as they are now."""
     if net.activation is not tanh or net.activate_last:
         raise ValueError("numpy_stacked_mlp takes the policies' tanh MLPs")
+    k = slice(members)
     layers = [
-        (w.detach().numpy().transpose(0, 2, 1).copy(), b.detach().numpy()[:, None, :].copy())
+        (w[k].detach().numpy().transpose(0, 2, 1).copy(), b[k].detach().numpy()[:, None, :].copy())
         for w, b in zip(net.weights, net.biases, strict=True)
     ]
     last = len(layers) - 1
@@ -48,8 +52,9 @@ def stacked_action_sampler(
     policy: StackedPolicy, rngs: Sequence[np.random.Generator]
 ) -> Callable[[np.ndarray], np.ndarray]:
     """``obs (M, n, obs_dim) -> actions (M, n, ...)``, member m's drawn with ``rngs[m]``
-    exactly as :func:`surprise_lib.rollout.action_sampler` draws them."""
-    forward = numpy_stacked_mlp(policy.net)
+    exactly as :func:`surprise_lib.rollout.action_sampler` draws them; M is
+    ``len(rngs)``, the policy's first members (a batch's ballast comes last)."""
+    forward = numpy_stacked_mlp(policy.net, len(rngs))
     if policy.discrete:
 
         def categorical(obs: np.ndarray) -> np.ndarray:
@@ -60,7 +65,7 @@ def stacked_action_sampler(
             return np.minimum((u > cdf).sum(axis=2), logits.shape[2] - 1).astype(np.int64)
 
         return categorical
-    std = policy.log_std.detach().exp().numpy()[:, None, :].copy()
+    std = policy.log_std[: len(rngs)].detach().exp().numpy()[:, None, :].copy()
 
     def gaussian(obs: np.ndarray) -> np.ndarray:
         mu = forward(obs)
@@ -108,7 +113,9 @@ class StackedSampler:
 
     def collect(self, policy: StackedPolicy, steps_per_env: int) -> list[Batch]:
         """Run every member's policy for ``steps_per_env`` steps in each of its
-        copies; one :class:`~surprise_lib.rollout.Batch` per member."""
+        copies; one :class:`~surprise_lib.rollout.Batch` per member. ``policy``
+        may stack more members than the sampler has (a batch's ballast, last):
+        they take no steps."""
         m, n, envs = self.members, self.n, self.envs
         act_space = envs.single_action_space
         discrete = isinstance(act_space, spaces.Discrete)

@@ -192,6 +192,19 @@ def test_without_the_ballast_a_lone_run_agrees_within_rounding(experiment):
         BatchLoop([cfg], ballast="no")
 
 
+def test_the_ballast_steps_no_environment_and_learns_from_the_first_member():
+    """The ballast holds its tensor positions only: the samplers step the real
+    members' copies, and the ballast's batch is the first member's."""
+    configs = [small("cartpole-polemass", seed=s) for s in (0, 1)]
+    loop = BatchLoop(configs)
+    assert len(loop.members) == 3
+    for sampler in (loop.teacher_sampler, loop.student_sampler):
+        assert sampler.envs.num_envs == len(configs) * SMALL["num_envs"]
+    collected = loop._collect(loop.teacher_sampler, loop.teacher)
+    assert len(collected) == 3 and collected[2] is collected[0] and collected[1] is not collected[0]
+    assert len(BatchLoop(configs, ballast=False)._collect(loop.teacher_sampler, loop.teacher)) == 2
+
+
 def test_run_is_a_batch_of_one():
     """``run(cfg)`` and ``run_batch([cfg])[0]`` are the same call, bit for bit."""
     cfg = small("cartpole-polemass", seed=2, epochs=2)
