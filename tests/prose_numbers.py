@@ -60,6 +60,7 @@ SKIPPED = [
     re.compile(r"```\{admonition\}[^\n]*Solution.*?```", re.DOTALL),
     re.compile(r"```(?!\{)[^\n]*\n.*?```", re.DOTALL),  # code, not a directive's text
     re.compile(r"```\{[^\n]*"),  # a directive's opening line (its text is prose)
+    re.compile(r"^\s*`{3,}\s*$", re.MULTILINE),  # a directive's closing fence
     re.compile(r"^:\w+:.*$", re.MULTILINE),  # a directive's options
     re.compile(r"\{[\w:-]+\}`[^`]*`"),  # {eq}`...`, {glue:text}`...`, {numref}`...`
     re.compile(r"`[^`]*`"),
@@ -188,6 +189,72 @@ def flagged(nb: nbformat.NotebookNode) -> list[Typed]:
         for t in typed_numbers(nb)
         if t.value not in fixed and any(_matches(t, p) for p in printed)
     ]
+
+
+# A lesson's paragraph: what a reader takes in at once.
+PARAGRAPH_CHARS = 700
+PARAGRAPH_NUMBERS = 5
+GLUE = re.compile(r"\{glue:text\}`[^`]*`")
+FENCED = re.compile(r"```.*?```|\$\$.*?\$\$", re.DOTALL)
+ITEM = re.compile(r"\n(?=\s*(?:[-*+]|\d+\.)\s)")
+
+
+@dataclass(frozen=True)
+class Paragraph:
+    cell: int
+    chars: int
+    numbers: int
+    start: str
+
+    def __str__(self) -> str:
+        return f"cell {self.cell}: {self.chars} characters, {self.numbers} numbers: {self.start}..."
+
+
+def _visible(text: str) -> str:
+    """Roughly the text a reader sees: glue as a short number, links as their text."""
+    text = GLUE.sub("0.00", text)
+    text = re.sub(r"\[([^\]]*)\]\([^)]*\)", r"\1", text)
+    return re.sub(r"\{[\w:-]+\}`([^`]*)`", r"\1", text)
+
+
+def paragraphs(source: str) -> list[str]:
+    """The prose paragraphs of Markdown ``source``: blocks between blank lines,
+    list items apart, without code, display maths, tables and headings."""
+    out = []
+    for block in re.split(r"\n\s*\n", FENCED.sub("\n\n", source)):
+        for part in ITEM.split(block):
+            part = part.strip()
+            if part and not part.startswith(("|", "#", ":")):
+                out.append(part)
+    return out
+
+
+def dense_paragraphs(texts: list[tuple[int, str]]) -> list[Paragraph]:
+    """Paragraphs of ``(cell, markdown)`` pairs over :data:`PARAGRAPH_CHARS`
+    characters or with more than :data:`PARAGRAPH_NUMBERS` numbers (typed or glued)."""
+    found = []
+    for cell, source in texts:
+        for part in paragraphs(source):
+            visible = _visible(part)
+            numbers = len(GLUE.findall(part)) + len(NUMBER.findall(prose(part)))
+            if len(visible) > PARAGRAPH_CHARS or numbers > PARAGRAPH_NUMBERS:
+                found.append(Paragraph(cell, len(visible), numbers, " ".join(visible[:60].split())))
+    return found
+
+
+def generated_markdown(nb: nbformat.NotebookNode) -> list[tuple[int, str]]:
+    """The Markdown that an executed notebook's code cells display."""
+    return [
+        (i, output["data"]["text/markdown"])
+        for i, cell in enumerate(nb.cells)
+        if cell.cell_type == "code"
+        for output in cell.get("outputs", [])
+        if "text/markdown" in output.get("data", {})
+    ]
+
+
+def written_markdown(nb: nbformat.NotebookNode) -> list[tuple[int, str]]:
+    return [(i, c.source) for i, c in enumerate(nb.cells) if c.cell_type == "markdown"]
 
 
 def main(args: list[str]) -> int:

@@ -1,6 +1,7 @@
-"""The chapters whose prose reads live runs type none of the numbers those runs
-compute: every one reaches the prose through myst-nb's glue (see
-``tests/prose_numbers.py`` for the two rules).
+"""No chapter types a number that its cells compute: every one reaches the
+prose through myst-nb's glue or through Markdown a cell generates (see
+``tests/prose_numbers.py`` for the two rules). And the chapters that report
+experiments read as lessons: short paragraphs, numbers in tables.
 
 The check cannot pass vacuously: each chapter must paste glued numbers into its
 prose, every pasted key must have a glued value in the executed notebook, and
@@ -16,11 +17,26 @@ from pathlib import Path
 
 import nbformat
 import pytest
-from prose_numbers import NUMBER, flagged, settings, unexplained
+from prose_numbers import (
+    NUMBER,
+    dense_paragraphs,
+    flagged,
+    generated_markdown,
+    settings,
+    unexplained,
+    written_markdown,
+)
 
 REPO = Path(__file__).resolve().parents[1]
-# The chapters whose prose reads their own live runs.
-LIVE = ["05_exploring_by_surprise", "06_behaviour_cloning", "07_balancing_teacher"]
+# Every chapter: each one computes numbers, from live runs or committed ones.
+LIVE = sorted(p.stem for p in (REPO / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+# The chapters that report the experiments, once read as audits.
+LESSONS = [
+    "08_identical_agents",
+    "09_heterogeneous_students",
+    "10_what_the_teacher_shows",
+    "11_weighing_surprises",
+]
 PASTE = re.compile(r"\{glue:text\}`([\w-]+)(?::[^`]*)?`")
 
 
@@ -88,3 +104,44 @@ def test_executed_prose_pastes_what_the_cells_compute(book_src: Path, chapter: s
         mutated = typed_back(nb, key, value)
         assert unexplained(mutated), f"typing {key} = {value} back in is not caught"
         assert flagged(mutated), f"typing {key} = {value} back in is not matched to the outputs"
+
+
+def test_every_chapter_is_checked() -> None:
+    assert len(LIVE) >= 13 and "05_exploring_by_surprise" in LIVE
+
+
+@pytest.mark.parametrize("chapter", LESSONS)
+def test_written_paragraphs_are_short(chapter: str) -> None:
+    nb = nbformat.read(REPO / "notebooks" / f"{chapter}.ipynb", as_version=4)
+    found = dense_paragraphs(written_markdown(nb))
+    assert not found, "paragraphs too long or too full of numbers:\n" + "\n".join(map(str, found))
+
+
+@pytest.mark.book
+@pytest.mark.parametrize("chapter", LESSONS)
+def test_generated_paragraphs_are_short(book_src: Path, chapter: str) -> None:
+    nb = nbformat.read(book_src / "notebooks" / f"{chapter}.ipynb", as_version=4)
+    generated = generated_markdown(nb)
+    assert generated, f"{chapter} generates no Markdown"
+    found = dense_paragraphs(generated)
+    assert not found, "paragraphs too long or too full of numbers:\n" + "\n".join(map(str, found))
+
+
+def test_a_dense_paragraph_is_caught() -> None:
+    numbers = "Seeds 0, 3 and 7 reached 91.2, 88.0 and 75.5 in epochs 12, 40 and 51."
+    assert dense_paragraphs([(0, numbers)])
+    assert dense_paragraphs([(0, "word " * 150)])
+    short = "The balancing Teacher keeps the flag on most seeds; the table says which."
+    assert not dense_paragraphs([(0, short + "\n\n" + short)])
+    # Code, display maths and tables are not paragraphs.
+    assert not dense_paragraphs([(0, "```python\n" + numbers + "\n```\n\n| " + numbers)])
+
+
+def test_a_number_after_a_directive_is_still_prose() -> None:
+    """A directive's closing fence is not inline code: the prose after it, up
+    to the next backtick, is checked like any other."""
+    from prose_numbers import typed_numbers
+
+    source = "```{admonition} In this chapter\n:class: tip\nIt needs 114 weights.\n```\n\n"
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell(source + "Now 2017, `x`.")])
+    assert [t.text for t in typed_numbers(nb)] == ["114", "2017"]
