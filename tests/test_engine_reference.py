@@ -474,9 +474,9 @@ def test_the_shaped_reward_is_each_members_equation(kl_samples):
         for seed, method, eta_t, eta_s in weights
     ]  # fmt: skip
     loop = BatchLoop(configs)
-    batches = loop.teacher_sampler.collect(loop.teacher, loop.steps_per_env)
+    batches = loop._collect(loop.teacher_sampler, loop.teacher)  # the ballast's: member 0's
     batches[1].reward += 3.0
-    students = loop.student_sampler.collect(loop.student, loop.steps_per_env)
+    students = loop._collect(loop.student_sampler, loop.student)
     loop.student_model.fit(*(stack(students, n) for n in ("obs", "env_act", "next_obs")))
     loop.student_fitted = True  # as after the first epoch: the Student term is on
     noise_streams = [ref.copy_generator(member.kl_generator) for member in loop.members]
