@@ -2,8 +2,10 @@
 
 For each task, every case runs in its own child process (one torch thread,
 one BLAS thread) so that its peak resident memory is its own: a run on the
-chapters' single-run loop (``TeachingLoop``, which ``teaching.run`` trained
-before the one engine), the engine alone without its ballast member (an
+single-run loop that ``teaching.run`` trained before the one engine
+(``TeachingLoop``, taken from the last commit that has it,
+:data:`surprise_lib.restore.LAST_SINGLE_LOOP`, in a temporary git worktree),
+the engine alone without its ballast member (an
 interactive ``run(cfg, ballast=False)``), then batches of 1, 4, 16 and 32
 members of the engine with its ballast (a batch of one is ``run(cfg)`` as the
 runner trains it; members differ in seed; a quarter are surprise
@@ -20,11 +22,18 @@ Run: ``.venv/bin/python benchmarks/batch.py --task mountaincar cartpole``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
+
+from surprise_lib.restore import LAST_SINGLE_LOOP
+
+REPO = Path(__file__).resolve().parents[1]
 
 EXPERIMENTS = {
     "mountaincar": "mountaincar-power",
@@ -35,13 +44,14 @@ CHILD = r"""
 import json, resource, sys, time, torch
 torch.set_num_threads(1)
 from surprise_lib.batching import BatchLoop
-from surprise_lib.teaching import TeachingConfig, TeachingLoop
+from surprise_lib.teaching import TeachingConfig
 experiment = sys.argv[1]
 members, warmup, epochs = (int(a) for a in sys.argv[2:5])
 def config(seed):
     method = "surprise" if seed % 4 == 3 else "ours"
     return TeachingConfig(experiment=experiment, seed=seed, method=method)
 if members == 0:
+    from surprise_lib.teaching import TeachingLoop  # the older code's single-run loop
     loop = TeachingLoop(config(0))
 elif members < 0:
     loop = BatchLoop([config(0)], ballast=False)
@@ -58,11 +68,47 @@ print(json.dumps({"seconds": seconds, "peak_gib": peak}))
 """
 
 
-def measure(experiment: str, members: int, warmup: int, epochs: int) -> dict:
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+def measure(experiment: str, members: int, warmup: int, epochs: int, tree: Path) -> dict:
+    """One case in a child process; the single-run loop's (members 0) from ``tree``."""
+    code = tree if members == 0 else REPO
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": str(code)}
     args = [sys.executable, "-c", CHILD, experiment, str(members), str(warmup), str(epochs)]
-    out = subprocess.run(args, capture_output=True, text=True, env=env, check=True)
+    out = subprocess.run(args, capture_output=True, text=True, env=env, check=True, cwd=code)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@contextlib.contextmanager
+def worktree(commit: str):
+    """A temporary detached worktree of ``commit``, removed afterwards."""
+    with tempfile.TemporaryDirectory(prefix="batch-benchmark-") as tmp:
+        tree = Path(tmp) / "code"
+        git = ["git", "-C", str(REPO)]
+        subprocess.run([*git, "worktree", "add", "--detach", str(tree), commit], check=True,
+                       capture_output=True)  # fmt: skip
+        try:
+            yield tree
+        finally:
+            subprocess.run([*git, "worktree", "remove", "--force", str(tree)], check=False)
+
+
+def report(task: str, args: argparse.Namespace, tree: Path) -> None:
+    """Time every case of ``task`` and print the table."""
+    experiment = EXPERIMENTS[task]
+    cases = [0, -1, *args.members]
+    times: dict[int, list[float]] = {m: [] for m in cases}
+    peaks: dict[int, float] = {m: 0.0 for m in cases}
+    for _ in range(args.rounds):
+        for m in cases:
+            result = measure(experiment, m, args.warmup, args.epochs, tree)
+            times[m].append(result["seconds"])
+            peaks[m] = max(peaks[m], result["peak_gib"])
+    alone = statistics.median(times[0])
+    print(f"\n{experiment}: seconds per epoch per member (median of {args.rounds} rounds)")
+    print(f"{'case':>18} {'s/epoch':>9} {'speed-up':>9} {'peak GiB':>9}")
+    for m in cases:
+        label = {0: "single-run loop", -1: "alone, no ballast"}.get(m, f"batch of {m}")
+        median = statistics.median(times[m])
+        print(f"{label:>18} {median:9.3f} {alone / median:8.2f}x {peaks[m]:9.2f}")
 
 
 def main() -> None:
@@ -72,24 +118,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--epochs", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--baseline", default=LAST_SINGLE_LOOP,
+                        help="the commit whose single-run loop is the baseline")  # fmt: skip
     args = parser.parse_args()
-    for task in args.task:
-        experiment = EXPERIMENTS[task]
-        cases = [0, -1, *args.members]
-        times: dict[int, list[float]] = {m: [] for m in cases}
-        peaks: dict[int, float] = {m: 0.0 for m in cases}
-        for _ in range(args.rounds):
-            for m in cases:
-                result = measure(experiment, m, args.warmup, args.epochs)
-                times[m].append(result["seconds"])
-                peaks[m] = max(peaks[m], result["peak_gib"])
-        alone = statistics.median(times[0])
-        print(f"\n{experiment}: seconds per epoch per member (median of {args.rounds} rounds)")
-        print(f"{'case':>18} {'s/epoch':>9} {'speed-up':>9} {'peak GiB':>9}")
-        for m in cases:
-            label = {0: "single-run loop", -1: "alone, no ballast"}.get(m, f"batch of {m}")
-            median = statistics.median(times[m])
-            print(f"{label:>18} {median:9.3f} {alone / median:8.2f}x {peaks[m]:9.2f}")
+    with worktree(args.baseline) as tree:
+        for task in args.task:
+            report(task, args, tree)
 
 
 if __name__ == "__main__":

@@ -31,11 +31,11 @@ TASKS = {"mountaincar": "mountaincar-power", "cartpole": "cartpole-xlimit",
 
 CHILD = """
 import sys, time, torch
-from surprise_lib.teaching import TeachingConfig, TeachingLoop
+from surprise_lib.teaching import BatchLoop, TeachingConfig
 cfg = TeachingConfig(experiment=sys.argv[1], method="ours", epochs=int(sys.argv[2]))
 if sys.argv[3] == "pinned":
     torch.set_num_threads(1)
-loop = TeachingLoop(cfg)
+loop = BatchLoop([cfg])  # a run alone, as the runner trains it
 loop.epoch()  # warm-up: first calls allocate and compile
 start = time.perf_counter()
 for _ in range(cfg.epochs):

@@ -64,6 +64,20 @@ def check_batchable(configs: list[TeachingConfig]) -> None:
         seen[key] = i
 
 
+def check_same_spaces(cfg: TeachingConfig, teacher_envs, student_envs) -> None:
+    """Raise ``ValueError`` unless the Teacher's and the Student's environments
+    have the same observation and action spaces."""
+    pairs = (
+        (teacher_envs.single_observation_space, student_envs.single_observation_space),
+        (teacher_envs.single_action_space, student_envs.single_action_space),
+    )
+    if any(t != s for t, s in pairs):
+        raise ValueError(
+            f"Teacher and Student spaces differ in {cfg.experiment!r}: "
+            f"{pairs[0][0]}/{pairs[1][0]} vs {pairs[0][1]}/{pairs[1][1]}"
+        )
+
+
 def dynamics_model(cfg: TeachingConfig, envs, stream) -> GaussianDynamics:
     """A run's dynamics model for ``envs``' spaces, seeded from ``stream``."""
     act_space = envs.single_action_space

@@ -31,11 +31,13 @@ from surprise_lib import checks
 from surprise_lib.batch_members import (
     COLUMNS,
     check_batchable,
+    check_same_spaces,
     generator_states,
     sampler,
     stack_members,
 )
 from surprise_lib.config import TeachingConfig
+from surprise_lib.dynamics import GaussianDynamics
 from surprise_lib.learning import gae
 from surprise_lib.rollout import Batch
 from surprise_lib.stacked import StackedPolicy, StackedValue
@@ -66,10 +68,16 @@ def _stack(batches: list[Batch], name: str) -> torch.Tensor:
 class BatchLoop:
     """The state of M runs trained together, advanced one epoch at a time.
 
-    ``rows[m]`` is member m's history so far; :meth:`member_policies` gives
-    its current Teacher and Student as single-run modules. ``ballast`` (on by
+    ``rows[m]`` is member m's history so far; :meth:`member_policies` and
+    :meth:`member_models` give its current Teacher and Student and their
+    dynamics models as single-run modules, and ``last_batches[m]`` and
+    ``last_student_batches[m]`` its latest experience. ``ballast`` (on by
     default, and always for runs written to a results folder) makes every
     member's history independent of its batch-mates, a batch of one included.
+
+    The chapters look inside a run through a batch of one
+    (``BatchLoop([cfg], ballast=False)``, member 0), and chapter 7 builds
+    :meth:`epoch` by hand from the same parts and checks it against this one.
     """
 
     def __init__(self, configs: list[TeachingConfig], ballast: bool = True) -> None:
@@ -94,7 +102,7 @@ class BatchLoop:
         self.has_student = cfg.has_student
         if self.has_student:
             self.student_sampler = sampler(self.configs, ms, "student")
-            _check_same_spaces(cfg, self.teacher_sampler.envs, self.student_sampler.envs)
+            check_same_spaces(cfg, self.teacher_sampler.envs, self.student_sampler.envs)
             self.teacher_model = StackedDynamics([m.teacher_model for m in ms])
             self.student_model = StackedDynamics([m.student_model for m in ms])
             self.student = StackedPolicy([m.student for m in ms])
@@ -102,6 +110,8 @@ class BatchLoop:
         self.eta_student = [m.cfg.eta0_student for m in ms]
         self.student_fitted = False
         self.rows: list[list[dict[str, float]]] = [[] for _ in ms]
+        self.last_batches: list[Batch] = []
+        self.last_student_batches: list[Batch] = []
 
     @property
     def epochs_done(self) -> int:
@@ -117,6 +127,15 @@ class BatchLoop:
             policies["student"] = member.student
         return policies
 
+    def member_models(self, m: int) -> dict[str, GaussianDynamics]:
+        """Member ``m``'s Teacher and Student dynamics models now, each as a new
+        single-run model (:meth:`StackedDynamics.member
+        <surprise_lib.stacked_dynamics.StackedDynamics.member>`); empty for the
+        methods without a Student."""
+        if not self.has_student:
+            return {}
+        return {"teacher": self.teacher_model.member(m), "student": self.student_model.member(m)}
+
     # ------------------------------------------------------------------ one epoch
     def _collect(self, sampler, policy: StackedPolicy) -> list[Batch]:
         """The real members' batches, and the first's again for the ballast.
@@ -131,12 +150,13 @@ class BatchLoop:
         """One epoch of every member; returns (and records) the real members' rows."""
         ms = self.members
         batches = self._collect(self.teacher_sampler, self.teacher)
+        self.last_batches = batches[: len(self.configs)]
         rows = [
             self._teacher_row(len(r), m, b) for r, m, b in zip(self.rows, ms, batches, strict=True)
         ]
         obs, act = _stack(batches, "obs"), _stack(batches, "act")
         rewards = self._shaped_reward(batches, rows) if self.has_student else None
-        stats = self._update_teacher(batches, obs, act, rewards)
+        stats = self.update_teachers(batches, rewards)
         for row, values in zip(rows, stats, strict=True):
             row.update(values)
         if self.has_student:
@@ -194,8 +214,14 @@ class BatchLoop:
             )
         return shaped.reward
 
-    def _update_teacher(self, batches, obs, act, rewards) -> list[dict[str, float]]:
-        """GAE, one TRPO (or PPO) step and the value fit for every Teacher."""
+    def update_teachers(
+        self, batches: list[Batch], rewards: torch.Tensor | None = None
+    ) -> list[dict[str, float]]:
+        """GAE, one TRPO (or PPO) step and the value fit for every Teacher, on
+        each member's ``batches[m]`` (the ballast's included) with ``rewards``
+        (M, T*N) in place of the extrinsic rewards (the shaped reward; None:
+        the extrinsic ones). Returns each member's step statistics."""
+        obs, act = _stack(batches, "obs"), _stack(batches, "act")
         t, n = batches[0].reward.shape
         m_count = len(batches)
         rewards = _stack(batches, "reward") if rewards is None else rewards
@@ -252,6 +278,7 @@ class BatchLoop:
         generators = [m.clone_generator for m in self.members]
         losses = clone_students(self.student, self.bc_optimizer, obs, act, cfg.student, generators)
         batches = self._collect(self.student_sampler, self.student)
+        self.last_student_batches = batches[: len(self.configs)]
         self.student_model.fit(*(_stack(batches, n) for n in ("obs", "env_act", "next_obs")))
         self.student_fitted = True
         for m, (member, batch, row) in enumerate(zip(self.members, batches, rows, strict=True)):
@@ -360,15 +387,3 @@ def run_batch(
         return loop.histories()
     finally:
         torch.set_num_threads(previous_threads)
-
-
-def _check_same_spaces(cfg: TeachingConfig, teacher_envs, student_envs) -> None:
-    pairs = (
-        (teacher_envs.single_observation_space, student_envs.single_observation_space),
-        (teacher_envs.single_action_space, student_envs.single_action_space),
-    )
-    if any(t != s for t, s in pairs):
-        raise ValueError(
-            f"Teacher and Student spaces differ in {cfg.experiment!r}: "
-            f"{pairs[0][0]}/{pairs[1][0]} vs {pairs[0][1]}/{pairs[1][1]}"
-        )

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 from surprise_lib import lifetime, results, runfolder
@@ -27,17 +26,6 @@ CHECKPOINT = "checkpoint.pt"
 
 class Stopped(Exception):
     """Raised between epochs once the process must stop (its checkpoint is written)."""
-
-
-def member_view(loop, m: int) -> SimpleNamespace:
-    """What :mod:`surprise_lib.runfolder` reads of a loop, for member ``m``."""
-    policies = loop.member_policies(m)
-    return SimpleNamespace(
-        rows=loop.rows[m],
-        history=lambda: loop.histories()[m],
-        teacher=SimpleNamespace(policy=policies["teacher"]),
-        student=policies.get("student"),
-    )
 
 
 def load_checkpoint(path: Path, specs: list[RunSpec], restart: bool) -> dict[str, Any] | None:
@@ -123,15 +111,16 @@ def train_job(
 
     def write(status: str, **extra) -> None:
         for m, (spec, run_dir) in enumerate(zip(specs, dirs, strict=True)):
-            view = member_view(loop, m)
             if status == "done":
-                extra["final_policies"] = runfolder.save_final_policies(run_dir, view)
-            runfolder.write_progress(run_dir, spec, view, status, started[m], **more, **extra)
+                policies = loop.member_policies(m)
+                extra["final_policies"] = runfolder.save_final_policies(run_dir, policies)
+            rows = loop.rows[m]
+            runfolder.write_progress(run_dir, spec, rows, status, started[m], **more, **extra)
 
     def snapshots() -> None:
         for m, (spec, run_dir) in enumerate(zip(specs, dirs, strict=True)):
             if loop.epochs_done in spec.snapshots:
-                runfolder.save_snapshot(run_dir, member_view(loop, m), loop.epochs_done)
+                runfolder.save_snapshot(run_dir, loop.member_policies(m), loop.epochs_done)
 
     write("running")
     last_saved = loop.epochs_done

@@ -11,20 +11,24 @@ policies only if the new history equals the committed ``history.csv``
 committed numbers came from; otherwise :class:`HistoryMismatch` says where the
 histories part and nothing is written. It trains in this process, whose
 agents it keeps, so a run made by other code restores only if this code
-re-makes it bit for bit.
+re-makes it bit for bit. Runs of the single-run loop that came before the one
+engine restore with the last version that has that loop
+(:data:`LAST_SINGLE_LOOP`): the error of such a run prints the commands.
 """
 
 from __future__ import annotations
 
-import io
-import json
 import time
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-__all__ = ["HistoryMismatch", "restore_final_policies"]
+__all__ = ["LAST_SINGLE_LOOP", "HistoryMismatch", "restore_final_policies"]
+
+#: The last commit whose code trains a run on the single-run loop (``TeachingLoop``),
+#: which made the runs whose manifests do not name the engine.
+LAST_SINGLE_LOOP = "5f8fed8"
 
 
 class HistoryMismatch(ValueError):
@@ -33,30 +37,28 @@ class HistoryMismatch(ValueError):
 
 def _retrain(
     config: Any,
-    batched: bool,
     committed: pd.DataFrame,
     *,
     name: str,
     progress: bool,
     stop_at_difference: bool,
 ) -> tuple[Any, pd.DataFrame]:
-    """The retrained loop (a :class:`~surprise_lib.teaching.TeachingLoop`, or for a
-    batched run a :class:`~surprise_lib.batching.BatchLoop` of one) and its history
-    as the CSV holds it; with ``stop_at_difference`` training stops after the
-    first epoch whose row differs from ``committed``."""
+    """The retrained loop (a :class:`~surprise_lib.batching.BatchLoop` of one, the
+    ballast on as the runner trains) and its history as the CSV holds it; with
+    ``stop_at_difference`` training stops after the first epoch whose row
+    differs from ``committed``."""
     import torch
 
-    from surprise_lib.batching import BatchLoop
+    from surprise_lib.batching import COLUMNS, BatchLoop
     from surprise_lib.rerun import as_csv, compare
-    from surprise_lib.teaching import COLUMNS, TeachingLoop
 
     # One thread, as the runner trains: more threads can sum floats in
     # another order and so change the history.
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        loop = BatchLoop([config]) if batched else TeachingLoop(config)
-        rows = loop.rows[0] if batched else loop.rows
+        loop = BatchLoop([config])
+        rows = loop.rows[0]
         for epoch in range(len(committed)):
             loop.epoch()
             row = as_csv(pd.DataFrame([rows[-1]]).reindex(columns=COLUMNS))
@@ -67,14 +69,6 @@ def _retrain(
     finally:
         torch.set_num_threads(previous_threads)
     return loop, as_csv(pd.DataFrame(rows).reindex(columns=COLUMNS))
-
-
-def _policies(loop: Any, batched: bool) -> dict[str, Any]:
-    """The retrained Teacher's policy and, where there is one, the Student's."""
-    if batched:
-        return loop.member_policies(0)
-    student = {} if loop.student is None else {"student": loop.student}
-    return {"teacher": loop.teacher.policy, **student}
 
 
 def restore_final_policies(
@@ -97,17 +91,18 @@ def restore_final_policies(
     this machine's CPU and the run's recorded one.
     """
     from surprise_lib import rerun, results
+    from surprise_lib.runfolder import save_final_policies
 
     run = rerun.read_run_folder(run_dir)
     run_dir, manifest, committed = run.path, run.manifest, run.history
     config = results.read_config(run_dir, manifest)
     start = time.perf_counter()
     # Runs of the one engine (their manifests name it) and batched runs retrain as
-    # a batch of one; runs of the older single-run loop retrain on that loop.
-    engine = bool(run.members) or "engine" in manifest
+    # a batch of one; runs of the older single-run loop need that loop's code.
+    if not (run.members or "engine" in manifest):
+        raise rerun.RerunError(_single_loop_commands(run_dir))
     loop, remade = _retrain(
         config,
-        engine,
         committed,
         name=run_dir.name,
         progress=progress,
@@ -127,10 +122,34 @@ def restore_final_policies(
             f"{run_dir}: the retrained history differs from history.csv ({where}); recorded "
             f"on {manifest.get('cpu')!r}, retrained on {results._cpu()!r}; nothing written"
         )
-    policies = _policies(loop, engine)
-    written = [_write_policy(run_dir, f"{name}_final", p) for name, p in policies.items()]
+    policies = loop.member_policies(0)
+    written = save_final_policies(run_dir, policies)
     columns = list(comparison.columns)
     return _write_report(run_dir, manifest, written, len(committed), columns, seconds)
+
+
+def _single_loop_commands(run_dir: Path) -> str:
+    """Why a run of the single-run loop cannot be restored here, and how it can."""
+    import shlex
+    import sys
+
+    from surprise_lib.rerun import REPO
+
+    tree = f"/tmp/restore-{LAST_SINGLE_LOOP}"
+    call = (
+        "from surprise_lib.restore import restore_final_policies as r; "
+        f"print(r({str(run_dir.resolve())!r}))"
+    )
+    steps = [
+        f"git -C {REPO} worktree add --detach {tree} {LAST_SINGLE_LOOP}",
+        f"cd {tree} && PYTHONPATH={tree} {shlex.quote(sys.executable)} -c {shlex.quote(call)}",
+        f"git -C {REPO} worktree remove --force {tree}",
+    ]
+    return (
+        f"{run_dir}: made by the single-run loop, which this code no longer has (the one "
+        f"engine trains every run); restore it with the last code that has that loop, "
+        f"{LAST_SINGLE_LOOP}:\n" + "\n".join(f"  {s}" for s in steps)
+    )
 
 
 def _write_report(
@@ -144,6 +163,7 @@ def _write_report(
     """Write ``policies/restored.json``: how the policies were got back, so a
     reader can tell a restored policy from one the run saved itself."""
     from surprise_lib import results
+    from surprise_lib.runfolder import write_json
 
     report = {
         "restored_by": "surprise_lib.restore.restore_final_policies",
@@ -157,18 +177,5 @@ def _write_report(
         "retrain_seconds": round(seconds, 1),
         "date": results.now(),
     }
-    (run_dir / "policies" / "restored.json").write_text(
-        json.dumps(report, indent=1) + "\n", encoding="utf8"
-    )
+    write_json(run_dir / "policies" / "restored.json", report)
     return report
-
-
-def _write_policy(run_dir: Path, name: str, policy: Any) -> str:
-    import torch
-
-    folder = run_dir / "policies"
-    folder.mkdir(exist_ok=True)
-    buffer = io.BytesIO()
-    torch.save(policy.state_dict(), buffer)
-    (folder / f"{name}.pt").write_bytes(buffer.getvalue())
-    return f"{name}.pt"

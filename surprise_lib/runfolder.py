@@ -11,6 +11,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
+
 from surprise_lib import lifetime, results
 from surprise_lib.results import write_atomic
 from surprise_lib.sweeps import RunSpec
@@ -54,27 +56,32 @@ def save_policy(run_dir: Path, name: str, policy) -> str:
     return f"{name}.pt"
 
 
-def save_snapshot(run_dir: Path, loop, epoch: int) -> None:
-    save_policy(run_dir, f"teacher_epoch{epoch}", loop.teacher.policy)
+def save_snapshot(run_dir: Path, policies: dict[str, Any], epoch: int) -> None:
+    """The Teacher's policy of ``policies`` (:meth:`BatchLoop.member_policies
+    <surprise_lib.batching.BatchLoop.member_policies>`) as it is after ``epoch``."""
+    save_policy(run_dir, f"teacher_epoch{epoch}", policies["teacher"])
 
 
-def save_final_policies(run_dir: Path, loop) -> list[str]:
+def save_final_policies(run_dir: Path, policies: dict[str, Any]) -> list[str]:
     """The trained Teacher's policy and, where there is one, the Student's, kept
     so that a reader can watch them (:mod:`surprise_lib.render`)."""
-    saved = [save_policy(run_dir, "teacher_final", loop.teacher.policy)]
-    if loop.student is not None:
-        saved.append(save_policy(run_dir, "student_final", loop.student))
-    return saved
+    return [save_policy(run_dir, f"{agent}_final", policies[agent]) for agent in policies]
 
 
 def write_progress(
-    run_dir: Path, spec: RunSpec, loop, status: str, started: str, **more: Any
+    run_dir: Path,
+    spec: RunSpec,
+    rows: list[dict[str, float]],
+    status: str,
+    started: str,
+    **more: Any,
 ) -> str:
-    """history.csv, then the manifest that vouches for it (with ``more`` in it);
-    returns the CSV text."""
-    text = results.history_csv(loop.history())
+    """history.csv of a member's ``rows``, then the manifest that vouches for it
+    (with ``more`` in it); returns the CSV text."""
+    from surprise_lib.batch_members import COLUMNS
+
+    text = results.history_csv(pd.DataFrame(rows).reindex(columns=COLUMNS))
     write_atomic(run_dir / "history.csv", text)
-    rows = loop.rows
     wall = rows[-1]["wall_time_s"] if rows else 0.0
     steps = rows[-1]["teacher_env_steps"] + rows[-1].get("student_env_steps", 0) if rows else 0
     extra = {

@@ -144,6 +144,47 @@ class StackedDynamics(nn.Module):
     def forward(self, obs: Any, act: Any) -> Independent:
         return self.distribution(*self.encode(obs, act))
 
+    def nll(self, obs: Any, act: Any, next_obs: Any) -> torch.Tensor:
+        """``-log P_phi(next_obs | obs, act)`` of every member's transitions, (M, N)
+        (:meth:`GaussianDynamics.nll <surprise_lib.dynamics.GaussianDynamics.nll>`
+        for M models)."""
+        obs_t, act_t = self.encode(obs, act)
+        m, n = obs_t.shape[:2]
+        next_flat = torch.as_tensor(next_obs).reshape(m * n, -1)
+        next_t = transitions.observations("next_obs", next_flat, self.obs_dim).reshape(m, n, -1)
+        return -self.distribution(obs_t, act_t).log_prob(next_t)
+
+    def member(self, m: int) -> GaussianDynamics:
+        """Member ``m`` now, as a new single model (:meth:`write_member`)."""
+        model = GaussianDynamics(
+            self.obs_dim,
+            self.act_dim,
+            discrete_actions=self.discrete_actions,
+            settings=self.settings,
+            seed=0,
+        )
+        self.write_member(m, model)
+        return model
+
+    @torch.no_grad()
+    def write_member(self, m: int, model: GaussianDynamics) -> None:
+        """Copy member ``m`` into ``model`` (one of the same settings and spaces):
+        its weights, standardisation statistics and replay. Adam's moments and
+        the minibatch generator stay here, so ``model`` predicts as member m
+        does; it is a snapshot to look at, not a twin that trains on in step."""
+        self.body.write_member(m, model.body)
+        self.mean_head.write_member(m, nn.Sequential(model.mean_head))
+        self.log_var_head.write_member(m, nn.Sequential(model.log_var_head))
+        for name, buffer in self.named_buffers():
+            getattr(model, name).copy_(buffer[m])
+        model.replay.load_state_dict(
+            {
+                "inputs": self.replay.inputs[m],
+                "targets": self.replay.targets[m],
+                "pos": self.replay._pos,
+            }
+        )
+
     # ------------------------------------------------------------------ training
     def fit(self, obs: Any, act: Any, next_obs: Any) -> torch.Tensor:
         """Add each member's (N) transitions to its replay and take

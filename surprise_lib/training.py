@@ -1,7 +1,7 @@
 """The one epoch loop: advance a run (or a batch of runs) to its last epoch.
 
-:func:`train` drives a :class:`~surprise_lib.teaching.TeachingLoop` or a
-:class:`~surprise_lib.batching.BatchLoop` with one progress bar and calls
+:func:`train` drives a :class:`~surprise_lib.batching.BatchLoop` (or any loop
+with ``epoch()`` and ``epochs_done``) with one progress bar and calls
 ``on_epoch(loop)`` after every epoch; :func:`surprise_lib.teaching.run`,
 :func:`surprise_lib.teaching.run_batch`, the runner (which checkpoints from
 ``on_epoch``) and chapter 11's live control all train through it.

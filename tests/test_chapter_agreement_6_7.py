@@ -3,7 +3,7 @@
 Each chapter tags the cells holding them with ``simplified``; this test runs
 exactly those cells and compares what they define with `surprise_lib`:
 chapter 6's imitation loss and cloning loop with `surprise_lib.bc`, chapter
-7's epoch with `TeachingLoop.epoch`.
+7's epoch with the engine's `BatchLoop.epoch`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from notebook_cells import simplified
 
 from surprise_lib.bc import CloneSettings, behaviour_clone, imitation_loss
 from surprise_lib.policies import GaussianPolicy
-from surprise_lib.teaching import TeachingConfig, TeachingLoop
+from surprise_lib.teaching import BatchLoop, TeachingConfig
 
 torch.set_num_threads(1)
 
@@ -69,25 +69,45 @@ def test_chapter6_clone_by_hand_matches_library(chapter6):
 
 @pytest.mark.parametrize("experiment", ["mountaincar-power", "cartpole-xlimit"])
 def test_chapter7_epoch_by_hand_matches_library(chapter7, experiment):
-    """Two epochs by hand leave a TeachingLoop exactly where TeachingLoop.epoch does."""
+    """Two epochs by hand leave a BatchLoop of one run exactly where the engine's
+    epochs do: every weight, buffer and Adam moment equal (tolerance zero)."""
     cfg = TeachingConfig(experiment=experiment, method="ours", seed=3, batch_size=500)
-    by_hand = TeachingLoop(cfg)
+    by_hand = BatchLoop([cfg], ballast=False)
     pieces = [chapter7["epoch_by_hand"](by_hand) for _ in range(2)]
-    library = TeachingLoop(cfg)
-    rows = [library.epoch() for _ in range(2)]
-    for name in ("teacher.policy", "teacher.value_fn", "student", "teacher_model", "student_model"):
-        a, b = by_hand, library
-        for part in name.split("."):
-            a, b = getattr(a, part), getattr(b, part)
+    library = BatchLoop([cfg], ballast=False)
+    rows = [library.epoch()[0] for _ in range(2)]
+    for name in ("teacher", "value_fn", "student", "teacher_model", "student_model"):
+        a, b = getattr(by_hand, name), getattr(library, name)
         tensors_a = [*a.parameters(), *a.buffers()]
         tensors_b = [*b.parameters(), *b.buffers()]
         for p, q in zip(tensors_a, tensors_b, strict=True):
             assert torch.equal(p, q), name
+    for name in ("value_optimizer", "bc_optimizer"):
+        moments_a = getattr(by_hand, name).state_dict()["state"]
+        moments_b = getattr(library, name).state_dict()["state"]
+        assert moments_a.keys() == moments_b.keys()
+        for k in moments_a:
+            for field, value in moments_a[k].items():
+                assert torch.equal(torch.as_tensor(value), torch.as_tensor(moments_b[k][field]))
     assert by_hand.eta_student == library.eta_student
     for piece, row in zip(pieces, rows, strict=True):
-        assert piece["s_teacher"].mean().item() == pytest.approx(row["teacher_surprise"], rel=1e-6)
-        assert piece["intrinsic"].mean().item() == pytest.approx(row["intrinsic_reward"], rel=1e-6)
+        assert piece["s_teacher"].mean().item() == row["teacher_surprise"]
+        assert piece["intrinsic"].mean().item() == row["intrinsic_reward"]
     assert pieces[0]["s_student"].abs().max().item() == 0.0  # no Student model yet
-    assert pieces[1]["s_student"].mean().item() == pytest.approx(
-        rows[1]["student_surprise"], rel=1e-6
-    )
+    assert pieces[1]["s_student"].mean().item() == rows[1]["student_surprise"]
+
+
+def test_chapter7_epoch_by_hand_check_can_fail(chapter7):
+    """The check above catches a by-hand epoch that gets one thing wrong: here
+    the Student's weight left at eta0_S instead of recomputed in step 8."""
+    cfg = TeachingConfig(experiment="mountaincar-power", method="ours", seed=3, batch_size=500)
+    by_hand, library = BatchLoop([cfg], ballast=False), BatchLoop([cfg], ballast=False)
+    for _ in range(3):
+        chapter7["epoch_by_hand"](by_hand)
+        by_hand.eta_student[0] = cfg.eta0_student * 2
+        library.epoch()
+    differs = [
+        not torch.equal(p, q)
+        for p, q in zip(by_hand.teacher.parameters(), library.teacher.parameters(), strict=True)
+    ]
+    assert any(differs)

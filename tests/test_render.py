@@ -297,3 +297,24 @@ def test_a_panel_names_the_knobs_as_the_environment_holds_them():
     assert episode.env_kwargs == {"forward_only": True, "frame_skip": 1}
     assert type(episode.env_kwargs["frame_skip"]) is int
     assert animation._knobs(episode.env_kwargs) == "forward only, frame skip 1"
+
+
+def test_restore_sends_a_run_of_the_single_run_loop_to_that_loop_s_code(tmp_path):
+    """A run of the retired single-run loop (its manifest names no engine) is not
+    retrained here: the error names the commit that has that loop and the commands."""
+    from surprise_lib import results
+
+    cfg = TeachingConfig(
+        experiment="cartpole-xlimit", method="trpo", seed=0, epochs=1, batch_size=200
+    )
+    assert execute(RunSpec(cfg, "tiny"), tmp_path).status == "done"
+    run_dir = next(tmp_path.rglob("manifest.json")).parent
+    manifest = results.read_manifest(run_dir)
+    del manifest["engine"]
+    (run_dir / "manifest.json").write_text(json.dumps(manifest), encoding="utf8")
+    with pytest.raises(ValueError) as err:
+        restore.restore_final_policies(run_dir)
+    message = str(err.value)
+    assert "single-run loop" in message and restore.LAST_SINGLE_LOOP in message
+    assert f"worktree add --detach /tmp/restore-{restore.LAST_SINGLE_LOOP}" in message
+    assert str(run_dir.resolve()) in message

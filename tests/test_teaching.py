@@ -13,7 +13,7 @@ from loop_checks import assert_resumes_exactly
 from surprise_lib.agent import LearnerSettings
 from surprise_lib.dynamics import DynamicsSettings
 from surprise_lib.envs import EXPERIMENTS
-from surprise_lib.teaching import METHODS, TeachingConfig, TeachingLoop, run
+from surprise_lib.teaching import METHODS, BatchLoop, TeachingConfig, run
 from surprise_lib.trpo import TRPOSettings
 
 torch.set_num_threads(1)
@@ -203,7 +203,7 @@ def test_custom_pair_from_environment_kwargs():
     cfg = TeachingConfig(
         experiment="cartpole", student_env_kwargs={"x_limit": 1.5}, epochs=1, batch_size=100
     )
-    loop = TeachingLoop(cfg)
+    loop = BatchLoop([cfg])
     assert loop.student_sampler.envs.x_limit == 1.5
     assert loop.teacher_sampler.envs.x_limit == 3.6
 
@@ -314,22 +314,22 @@ def test_halfcheetah_history_is_the_same_on_the_batched_env(experiment, monkeypa
     and with the head limit the Student's episodes also end early."""
     import functools
 
-    from surprise_lib import teaching
+    from surprise_lib import stacked_rollout
     from surprise_lib.envs import SparseHalfCheetahVectorEnv
 
     cfg = TeachingConfig(experiment=experiment, seed=0, epochs=3, batch_size=2000, kl_samples=1)
-    batched = TeachingLoop(cfg)
+    batched = BatchLoop([cfg])
     assert isinstance(batched.teacher_sampler.envs, SparseHalfCheetahVectorEnv)
     for _ in range(cfg.epochs):
         batched.epoch()
-    sync_path = functools.partial(teaching.make_vec_env, batched=False)
-    monkeypatch.setattr(teaching, "make_vec_env", sync_path)
-    reference = TeachingLoop(cfg)
+    sync_path = functools.partial(stacked_rollout.make_vec_env, batched=False)
+    monkeypatch.setattr(stacked_rollout, "make_vec_env", sync_path)
+    reference = BatchLoop([cfg])
     assert isinstance(reference.student_sampler.envs, gym.vector.SyncVectorEnv)
     for _ in range(cfg.epochs):
         reference.epoch()
     pd.testing.assert_frame_equal(
-        batched.history().drop(columns="wall_time_s"),
-        reference.history().drop(columns="wall_time_s"),
+        batched.histories()[0].drop(columns="wall_time_s"),
+        reference.histories()[0].drop(columns="wall_time_s"),
         check_exact=True,
     )
