@@ -18,10 +18,10 @@ agents' environments). With
 ``--memory`` it also runs each task long enough to fill the dynamics replay
 and reports the peak resident memory of that process.
 
-``--fast`` runs (a) and (b) with the explicit-gradient path of
-:mod:`surprise_lib.fastmlp` switched on everywhere (``fast=True``).
+(a) and (b) are ``teaching.run``, a run alone on the engine as the runner
+trains it (its ballast twin included).
 
-Run: ``.venv/bin/python benchmarks/throughput.py [--epochs N] [--memory] [--fast]``.
+Run: ``.venv/bin/python benchmarks/throughput.py [--epochs N] [--memory]``.
 """
 
 from __future__ import annotations
@@ -42,27 +42,20 @@ import torch
 import surprise_lib  # noqa: F401
 from surprise_lib import rollout
 from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
-from surprise_lib.settings import nest
+from surprise_lib.stacked_rollout import StackedSampler
 from surprise_lib.teaching import TeachingConfig, run
 
 TASKS = {"mountaincar": MOUNTAINCAR, "cartpole": CARTPOLE, "halfcheetah": HALFCHEETAH}
 
 
-FAST = {
-    "teacher.trpo.fast": True, "teacher.ppo.fast": True, "teacher.value.fast": True,
-    "student.fast": True, "dynamics.fast": True,
-}  # fmt: skip
+def config(task: str, method: str, epochs: int) -> TeachingConfig:
+    return TeachingConfig(experiment=task, method=method, epochs=epochs)
 
 
-def config(task: str, method: str, epochs: int, fast: bool) -> TeachingConfig:
-    changes = {"experiment": task, "method": method, "epochs": epochs, **(FAST if fast else {})}
-    return TeachingConfig.from_dict(nest(changes))
-
-
-def ours(task: str, method: str, epochs: int, fast: bool = False) -> tuple[float, float]:
+def ours(task: str, method: str, epochs: int) -> tuple[float, float]:
     """Steps per second of ``run`` (after one warm-up epoch) and MuJoCo's share."""
     env_time = [0.0]
-    original_step = rollout.Sampler.collect
+    original_step = StackedSampler.collect
 
     def timed_collect(self, policy, steps):
         # Time the environment's step by wrapping the vector env's method.
@@ -80,11 +73,11 @@ def ours(task: str, method: str, epochs: int, fast: bool = False) -> tuple[float
         finally:
             del self.envs.step
 
-    rollout.Sampler.collect = timed_collect
+    StackedSampler.collect = timed_collect
     try:
-        history = run(config(task, method, epochs + 1, fast), progress=False)
+        history = run(config(task, method, epochs + 1), progress=False)
     finally:
-        rollout.Sampler.collect = original_step
+        StackedSampler.collect = original_step
     steps = history.teacher_env_steps.iloc[-1] - history.teacher_env_steps.iloc[0]
     seconds = history.wall_time_s.iloc[-1] - history.wall_time_s.iloc[0]
     total = history.wall_time_s.iloc[-1]
@@ -156,9 +149,6 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=8, help="timed epochs per measurement")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--memory", action="store_true", help="also measure peak memory")
-    parser.add_argument(
-        "--fast", action="store_true", help="our runs with the fastmlp path (fast=True everywhere)"
-    )
     parser.add_argument("--json", help="write the results to this file")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -168,8 +158,8 @@ def main() -> None:
     results = {}
     for task in args.tasks:
         epochs = max(2, args.epochs // 4) if task == "halfcheetah" else args.epochs
-        a, mujoco_share = ours(task, "trpo", epochs, args.fast)
-        b, loop_share = ours(task, "ours", epochs, args.fast)
+        a, mujoco_share = ours(task, "trpo", epochs)
+        b, loop_share = ours(task, "ours", epochs)
         c = sb3(task, epochs)
         d_single, d_batched = raw(task, 20_000)
         results[task] = dict(a=a, b=b, c=c, d_single=d_single, d_batched=d_batched,

@@ -7,7 +7,7 @@ run alone builds (its environments, samplers, networks, dynamics models and
 random streams, seeded from its own seed); the networks are then stacked
 (:mod:`surprise_lib.stacked`, :mod:`surprise_lib.stacked_dynamics`) and every
 learning step of the epoch runs once for all members
-(:mod:`surprise_lib.stacked_updates`), and each agent's environments are one
+(:mod:`surprise_lib.agent`, :mod:`surprise_lib.bc`), and each agent's environments are one
 batched environment for all members (:mod:`surprise_lib.stacked_rollout`).
 
 A member's history is bit-identical whether it trains alone or beside others
@@ -28,6 +28,7 @@ import pandas as pd
 import torch
 
 from surprise_lib import checks
+from surprise_lib.agent import stack_field, update_learners
 from surprise_lib.batch_members import (
     COLUMNS,
     check_batchable,
@@ -36,20 +37,12 @@ from surprise_lib.batch_members import (
     sampler,
     stack_members,
 )
+from surprise_lib.bc import clone_students
 from surprise_lib.config import TeachingConfig
 from surprise_lib.dynamics import GaussianDynamics
-from surprise_lib.learning import gae
 from surprise_lib.rollout import Batch
-from surprise_lib.stacked import StackedPolicy, StackedValue
+from surprise_lib.stacked import MemberAdam, StackedPolicy, StackedValue
 from surprise_lib.stacked_dynamics import StackedDynamics
-from surprise_lib.stacked_updates import (
-    MemberAdam,
-    centre,
-    clone_students,
-    fit_values,
-    ppo_steps,
-    trpo_steps,
-)
 from surprise_lib.surprise import shaped_reward, surprise_weight
 from surprise_lib.training import train
 
@@ -58,11 +51,6 @@ def _mean(values: list[float]) -> float:
     """The mean of the numbers in ``values`` that are not NaN (NaN if none is)."""
     values = [v for v in values if v == v]
     return float(np.mean(values)) if values else float("nan")
-
-
-def _stack(batches: list[Batch], name: str) -> torch.Tensor:
-    """One field of M batches as (M, T*N, ...)."""
-    return torch.stack([b.flat(name) for b in batches])
 
 
 class BatchLoop:
@@ -154,7 +142,7 @@ class BatchLoop:
         rows = [
             self._teacher_row(len(r), m, b) for r, m, b in zip(self.rows, ms, batches, strict=True)
         ]
-        obs, act = _stack(batches, "obs"), _stack(batches, "act")
+        obs, act = stack_field(batches, "obs"), stack_field(batches, "act")
         rewards = self._shaped_reward(batches, rows) if self.has_student else None
         stats = self.update_teachers(batches, rewards)
         for row, values in zip(rows, stats, strict=True):
@@ -182,7 +170,7 @@ class BatchLoop:
     def _shaped_reward(self, batches: list[Batch], rows: list[dict]) -> torch.Tensor:
         """Fit the Teachers' models; the (M, T*N) shaped rewards
         (:func:`surprise_lib.surprise.shaped_reward`, for M members at once)."""
-        obs, env_act, next_obs = (_stack(batches, n) for n in ("obs", "env_act", "next_obs"))
+        obs, env_act, next_obs = (stack_field(batches, n) for n in ("obs", "env_act", "next_obs"))
         self.teacher_model.fit(obs, env_act, next_obs)
         cfgs = [m.cfg for m in self.members]
         eta_t = [
@@ -194,7 +182,7 @@ class BatchLoop:
         shaped = shaped_reward(
             self.teacher_model,
             self.student_model if fitted else None,
-            obs, env_act, next_obs, _stack(batches, "reward"),
+            obs, env_act, next_obs, stack_field(batches, "reward"),
             eta_teacher=eta_t,
             eta_student=self.eta_student if fitted else [0.0] * len(cfgs),
             n_samples=self.settings.kl_samples,
@@ -220,56 +208,13 @@ class BatchLoop:
         """GAE, one TRPO (or PPO) step and the value fit for every Teacher, on
         each member's ``batches[m]`` (the ballast's included) with ``rewards``
         (M, T*N) in place of the extrinsic rewards (the shaped reward; None:
-        the extrinsic ones). Returns each member's step statistics."""
-        obs, act = _stack(batches, "obs"), _stack(batches, "act")
-        t, n = batches[0].reward.shape
-        m_count = len(batches)
-        rewards = _stack(batches, "reward") if rewards is None else rewards
-        with torch.no_grad():
-            values = self.value_fn(obs)
-            next_values = self.value_fn(_stack(batches, "next_obs"))
-
-        def time_major(x: torch.Tensor) -> torch.Tensor:
-            return x.reshape(m_count, t, n).transpose(0, 1).reshape(t, m_count * n)
-
-        terminated = torch.cat([b.terminated for b in batches], dim=1)
-        done = torch.cat([b.done for b in batches], dim=1)
-        s = self.settings.teacher
-        advantages, returns = gae(
-            time_major(rewards), time_major(values), time_major(next_values),
-            terminated, done, gamma=s.gamma, gae_lambda=s.gae_lambda,
+        the extrinsic ones). Returns each member's step statistics
+        (:func:`surprise_lib.agent.update_learners`)."""
+        return update_learners(
+            self.teacher, self.value_fn, self.value_optimizer, self.policy_optimizer,
+            batches, rewards, self.settings.teacher,
+            [m.learner_generator for m in self.members],
         )  # fmt: skip
-
-        def member_major(x: torch.Tensor) -> torch.Tensor:
-            return x.reshape(t, m_count, n).transpose(0, 1).reshape(m_count, t * n)
-
-        adv = member_major(advantages)
-        if s.center_advantages:
-            adv = centre(adv)
-        generators = [m.learner_generator for m in self.members]
-        if self.settings.method == "ppo":
-            ppo_steps(self.teacher, self.policy_optimizer, obs, act, adv, s.ppo, generators)
-            stats = [
-                {
-                    "policy_kl": float("nan"),
-                    "trpo_backtracks": float("nan"),
-                    "trpo_accepted": float("nan"),
-                }
-            ] * m_count
-        else:
-            step = trpo_steps(self.teacher, obs, act, adv, s.trpo)
-            stats = [
-                {
-                    "policy_kl": step.kl[m].item(),
-                    "trpo_backtracks": float(step.backtracks[m]),
-                    "trpo_accepted": float(step.accepted[m]),
-                }
-                for m in range(m_count)
-            ]
-        value_loss = fit_values(
-            self.value_fn, self.value_optimizer, obs, member_major(returns), s.value, generators
-        )
-        return [dict(row, value_loss=value_loss[m].item()) for m, row in enumerate(stats)]
 
     def _teach_students(self, obs: torch.Tensor, act: torch.Tensor, rows: list[dict]) -> None:
         """Behaviour cloning of each member's Teacher, then the Students' own batches
@@ -279,7 +224,7 @@ class BatchLoop:
         losses = clone_students(self.student, self.bc_optimizer, obs, act, cfg.student, generators)
         batches = self._collect(self.student_sampler, self.student)
         self.last_student_batches = batches[: len(self.configs)]
-        self.student_model.fit(*(_stack(batches, n) for n in ("obs", "env_act", "next_obs")))
+        self.student_model.fit(*(stack_field(batches, n) for n in ("obs", "env_act", "next_obs")))
         self.student_fitted = True
         for m, (member, batch, row) in enumerate(zip(self.members, batches, rows, strict=True)):
             c = member.cfg

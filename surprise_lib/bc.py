@@ -4,19 +4,22 @@ The Student never sees a reward. It maximises the likelihood of the
 Teacher's actions in the Teacher's states, ``mean log pi_S(a_T | s_T)``, by
 minibatch Adam (the authors' code: lr 1e-3, 16 minibatches per epoch). A
 Gaussian Student learns both a mean and a spread; a categorical one the
-Teacher's action frequencies.
+Teacher's action frequencies. :func:`clone_students` clones M stacked
+Students at once (:mod:`surprise_lib.learning` on the layout).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
 from surprise_lib import checks
-from surprise_lib.learning import minibatches
+from surprise_lib.learning import member_minibatches
 from surprise_lib.settings import Settings, setting
+from surprise_lib.stacked import StackedPolicy
 
 
 @dataclass(frozen=True)
@@ -34,37 +37,32 @@ class CloneSettings(Settings):
 
 
 def imitation_loss(policy: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-    """``-mean log pi(act | obs)``, the negative log-likelihood of the demonstrations."""
-    return -policy(obs).log_prob(act).mean()
+    """``-mean log pi(act | obs)``, the negative log-likelihood of the demonstrations:
+    of one policy's (N, ...) (a number), or of each of M stacked policies' (M, N, ...)."""
+    return -policy(obs).log_prob(act).mean(dim=-1)
 
 
-def behaviour_clone(
-    policy: torch.nn.Module,
+def clone_students(
+    policy: StackedPolicy,
     optimizer: torch.optim.Optimizer,
     obs: torch.Tensor,
     act: torch.Tensor,
-    settings: CloneSettings | None = None,
-    generator: torch.Generator | None = None,
-) -> list[float]:
-    """Fit ``policy`` to demonstrations (obs (N, obs_dim), act (N, ...)) in place.
-
-    Each of ``settings.passes`` passes is split into
-    ``settings.minibatches_per_epoch`` shuffled minibatches, one Adam step
-    each (the learning rate is the optimiser's). Returns the loss of every step.
-    """
-    s = settings or CloneSettings()
-    n = obs.shape[0]
+    settings: CloneSettings,
+    generators: Sequence[torch.Generator],
+) -> torch.Tensor:
+    """Behaviour cloning of every member on its own demonstrations (M, N, ...);
+    the loss ``-mean log pi(act | obs)`` of every step, (M, steps)."""
+    s = settings
+    n = obs.shape[1]
     if n == 0:
         raise ValueError("behaviour cloning needs at least one demonstration, got 0")
-    if act.shape[0] != n:
-        raise ValueError(f"obs has {n} rows but act has {act.shape[0]}")
     size = max(1, math.ceil(n / s.minibatches_per_epoch))
     losses = []
     for _ in range(s.passes):
-        for o, a in minibatches(obs, act, size=size, generator=generator):
+        for o, a in member_minibatches(obs, act, size=size, generators=generators):
             loss = imitation_loss(policy, o, a)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            loss.sum().backward()
             optimizer.step()
-            losses.append(loss.item())
-    return losses
+            losses.append(loss.detach())
+    return torch.stack(losses, dim=1)

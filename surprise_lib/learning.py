@@ -2,15 +2,22 @@
 
 - :func:`gae`, generalised advantage estimation on time-major batches, and
   :func:`centre`, garage's advantage normalisation;
-- :func:`minibatches`, one shuffled pass over equally long tensors (the value
-  fit, PPO and behaviour cloning all draw their rows with it);
-- :class:`ValueSettings` and :func:`fit_value_function`, the regression of
-  V(s) on the GAE returns by minibatch Adam.
+- :func:`member_minibatches`, one shuffled pass over each of M members' data
+  (the value fit, PPO and behaviour cloning all draw their rows with it);
+- :class:`ValueSettings` and :func:`fit_values`, the regression of V(s) on
+  the GAE returns by minibatch Adam.
+
+The learners' updates are written for M stacked members at once (the
+engine's layout, :mod:`surprise_lib.stacked`): member m's data is row m of
+every (M, N, ...) tensor, with one random generator per member, and a run
+alone is M = 1. Gradients come from one backward pass of the members'
+summed losses: the sum's derivative with respect to each member's loss is
+exactly one, so each member receives its own gradient.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,17 +64,21 @@ def gae(
 
 def centre(advantages: torch.Tensor) -> torch.Tensor:
     """Advantages rescaled to mean 0 and standard deviation 1 (garage's
-    ``center_adv``)."""
-    return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    ``center_adv``): a run's (N,), or each member's row of (M, N)."""
+    mean = advantages.mean(dim=-1, keepdim=True)
+    return (advantages - mean) / (advantages.std(dim=-1, keepdim=True) + 1e-8)
 
 
-def minibatches(
-    *tensors: torch.Tensor, size: int, generator: torch.Generator | None = None
+def member_minibatches(
+    *tensors: torch.Tensor, size: int, generators: Sequence[torch.Generator]
 ) -> Iterator[tuple[torch.Tensor, ...]]:
-    """One shuffled pass over equally long tensors, ``size`` rows at a time
-    (the last minibatch may be smaller); the same permutation for all."""
-    order = torch.randperm(tensors[0].shape[0], generator=generator)
-    yield from zip(*(t[order].split(size) for t in tensors), strict=True)
+    """One shuffled pass over (M, N, ...) tensors, ``size`` rows of every member
+    at a time; member m's order is drawn from ``generators[m]`` as
+    ``torch.randperm(N, generator=generators[m])``."""
+    m, n = tensors[0].shape[:2]
+    order = torch.stack([torch.randperm(n, generator=g) for g in generators])
+    rows = torch.arange(m).unsqueeze(1)
+    yield from zip(*(t[rows, order].split(size, dim=1) for t in tensors), strict=True)
 
 
 @dataclass(frozen=True)
@@ -84,25 +95,26 @@ class ValueSettings(Settings):
     """rows per Adam step of the value fit; 64 (typical 32 to 1024)"""
 
 
-def fit_value_function(
+def fit_values(
     value_fn: torch.nn.Module,
     optimizer: torch.optim.Optimizer,
     obs: torch.Tensor,
     returns: torch.Tensor,
-    settings: ValueSettings | None = None,
-    generator: torch.Generator | None = None,
-) -> float:
-    """Regress ``value_fn(obs)`` (N,) on ``returns`` (N,) by minibatch Adam;
-    returns the last pass's mean squared error.
-    """
-    settings = settings or ValueSettings()
-    last_pass = torch.zeros(())
+    settings: ValueSettings,
+    generators: Sequence[torch.Generator],
+) -> torch.Tensor:
+    """Regress ``value_fn(obs)`` (M, N) on ``returns`` (M, N) by minibatch Adam;
+    returns each member's mean squared error over its last pass, (M,)."""
+    last_pass = torch.zeros(obs.shape[0])
     for _ in range(settings.passes):
-        last_pass = torch.zeros(())
-        for x, y in minibatches(obs, returns, size=settings.minibatch_size, generator=generator):
-            loss = torch.nn.functional.mse_loss(value_fn(x), y)
+        last_pass = torch.zeros(obs.shape[0])
+        batches = member_minibatches(
+            obs, returns, size=settings.minibatch_size, generators=generators
+        )
+        for x, y in batches:
+            loss = (value_fn(x) - y).square().mean(dim=1)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            loss.sum().backward()
             optimizer.step()
-            last_pass += loss.detach() * len(x)
-    return last_pass.item() / obs.shape[0]
+            last_pass += loss.detach() * x.shape[1]
+    return last_pass / obs.shape[1]

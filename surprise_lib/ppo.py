@@ -13,13 +13,15 @@ data. The defaults of :class:`PPOSettings` follow garage's PPO: lr 2.5e-4,
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
 from surprise_lib import checks
-from surprise_lib.learning import minibatches
+from surprise_lib.learning import member_minibatches
 from surprise_lib.settings import Settings, setting
+from surprise_lib.stacked import StackedPolicy
 
 
 @dataclass(frozen=True)
@@ -36,37 +38,32 @@ class PPOSettings(Settings):
     """rows per Adam step; 64 (typical 32 to 4096)"""
 
 
-def ppo_step(
-    policy: torch.nn.Module,
+def ppo_steps(
+    policy: StackedPolicy,
     optimizer: torch.optim.Optimizer,
     obs: torch.Tensor,
     act: torch.Tensor,
     advantages: torch.Tensor,
-    settings: PPOSettings | None = None,
-    generator: torch.Generator | None = None,
-) -> float:
-    """Update ``policy`` in place; returns the mean clipped objective of the last epoch.
-
-    Args:
-        obs, act, advantages: (N, obs_dim), (N, ...), (N,) the batch.
-        settings: clipping range, epochs and minibatch size (:class:`PPOSettings`);
-            the optimiser's learning rate is set where it is built.
-        generator: draws the minibatch order.
-    """
-    s = settings or PPOSettings()
+    settings: PPOSettings,
+    generators: Sequence[torch.Generator],
+) -> torch.Tensor:
+    """PPO's update of every member in place; each member's mean clipped
+    objective over its last pass, (M,)."""
+    s = settings
     with torch.no_grad():
         old_logp = policy(obs).log_prob(act)
-    total = 0.0
+    total = torch.zeros(obs.shape[0])
     for _ in range(s.passes):
-        total = 0.0
-        batches = minibatches(
-            obs, act, old_logp, advantages, size=s.minibatch_size, generator=generator
+        total = torch.zeros(obs.shape[0])
+        batches = member_minibatches(
+            obs, act, old_logp, advantages, size=s.minibatch_size, generators=generators
         )
         for o, a, logp, adv in batches:
             ratio = torch.exp(policy(o).log_prob(a) - logp)
-            objective = torch.min(ratio * adv, ratio.clamp(1 - s.clip, 1 + s.clip) * adv).mean()
+            clipped = ratio.clamp(1 - s.clip, 1 + s.clip) * adv
+            objective = torch.min(ratio * adv, clipped).mean(dim=1)
             optimizer.zero_grad(set_to_none=True)
-            (-objective).backward()
+            (-objective.sum()).backward()
             optimizer.step()
-            total += objective.item() * len(o)
-    return total / obs.shape[0]
+            total += objective.detach() * o.shape[1]
+    return total / obs.shape[1]

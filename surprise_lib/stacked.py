@@ -20,13 +20,14 @@ so a run trained alone equals the same run trained beside others. That
 holds where the ballast's share of a tensor covers its scalar tail; Adam's
 fused kernel, whose tail is up to 15 numbers, meets tensors with one to six
 numbers per member (output biases, log-stds), which
-:class:`surprise_lib.stacked_updates.MemberAdam` therefore steps member by
+:class:`MemberAdam` therefore steps member by
 member, each laid out as in a batch of one.
 
 - :class:`StackedMLP`, an MLP per member, built from M ``nn.Sequential``s;
 - :class:`StackedPolicy`, M Gaussian or categorical policies of
   :mod:`surprise_lib.policies`, returning one distribution of batch shape (M, N);
-- :class:`StackedValue`, M value functions.
+- :class:`StackedValue`, M value functions;
+- :class:`MemberAdam`, the Adam that steps them.
 
 Each can write a member back into the module it was built from
 (:meth:`StackedMLP.write_member`), which the samplers and the saved policies use.
@@ -234,3 +235,89 @@ def set_flat_params(params: Sequence[torch.Tensor], flat: torch.Tensor) -> None:
     """Write an (M, P) tensor back into stacked ``params`` (the inverse of :func:`flat_params`)."""
     for p, part in zip(params, split_flat(params, flat), strict=True):
         p.copy_(part)
+
+
+#: A stacked parameter whose members each hold a multiple of this many numbers
+#: leaves no element to the scalar loop of any CPU vector width (16 floats at most).
+_WHOLE_BLOCKS = 16
+
+
+class MemberAdam(torch.optim.Adam):
+    """``torch.optim.Adam(params, lr=lr, fused=True)`` for stacked parameters,
+    each member's step taken exactly as in a batch of one.
+
+    The fused kernel updates a tensor's elements in vector blocks, and the
+    last ``numel % width`` of them (``width`` 8 floats with AVX2, 16 with
+    AVX512) in a scalar loop that computes in double and so rounds otherwise.
+    The ballast owns that tail only when it holds at least ``width - 1``
+    numbers of the tensor; a value head's bias holds one per member, a
+    policy's output bias or log-std one to three (six on HalfCheetah). There
+    which members fall in the tail depends on the batch's size and on the
+    member's slot: with AVX2 a value head's bias took the scalar path in a
+    run alone (2 numbers with its ballast, both in the tail) but the vector
+    path in slots 0-15 of a batch of 20 (21 numbers), and the occasional
+    1-ulp differences this makes grow into different histories within epochs.
+
+    So a parameter whose members hold ``k`` numbers, ``k`` not a multiple of
+    16, is stepped one member at a time, each in a tensor of its own laid out
+    as in a batch of one (its ``k`` numbers, then ``k`` zeros where the
+    ballast's would be; the kernel is elementwise, so only their count
+    matters), and copied back. Any other parameter has no tail in either
+    layout and is stepped whole, as before. With one torch thread (as
+    :mod:`surprise_lib.stacked` requires) every member's arithmetic is thus
+    its run alone's, and a batch of one keeps its bits.
+
+    The state (``step``, ``exp_avg``, ``exp_avg_sq``) and ``state_dict`` are
+    those of ``torch.optim.Adam(..., fused=True)``: either loads the other's.
+    """
+
+    def __init__(self, params, lr: float) -> None:
+        super().__init__(params, lr=lr, fused=True)
+
+    @torch.no_grad()
+    def step(self, closure=None) -> None:
+        if closure is not None:
+            raise ValueError("MemberAdam.step takes no closure")
+        for group in self.param_groups:
+            if group["amsgrad"] or group["maximize"] or group["decoupled_weight_decay"]:
+                raise ValueError("MemberAdam steps plain Adam only")
+            self._step_group(group)
+
+    def _step_group(self, group: dict) -> None:
+        params, grads, exp_avgs, exp_avg_sqs, steps, twins = [], [], [], [], [], []
+        counts = []
+        for p in group["params"]:
+            if p.grad is None:
+                continue
+            state = self.state[p]
+            if not state:  # as torch.optim.Adam initialises a fused group's state
+                state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+                state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            counts.append(state["step"])
+            tensors = (p, p.grad, state["exp_avg"], state["exp_avg_sq"])
+            members, k = p.shape[0], p[0].numel()
+            if k % _WHOLE_BLOCKS == 0:
+                for into, t in zip((params, grads, exp_avgs, exp_avg_sqs), tensors, strict=True):
+                    into.append(t)
+                steps.append(state["step"])
+                continue
+            alone = [
+                torch.cat([t.reshape(members, k), t.new_zeros(members, k)], dim=1) for t in tensors
+            ]
+            for into, t in zip((params, grads, exp_avgs, exp_avg_sqs), alone, strict=True):
+                into.extend(t.unbind(0))
+            steps.extend([state["step"]] * members)  # the kernel only reads it
+            twins.append((tensors, alone, k))
+        if not params:
+            return
+        torch._foreach_add_(counts, 1)  # as torch.optim.Adam counts a fused group's steps
+        beta1, beta2 = group["betas"]
+        torch._fused_adam_(
+            params, grads, exp_avgs, exp_avg_sqs, [], steps,
+            amsgrad=False, lr=group["lr"], beta1=beta1, beta2=beta2,
+            weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,
+        )  # fmt: skip
+        for (p, _, exp_avg, exp_avg_sq), (p_alone, _, avg_alone, sq_alone), k in twins:
+            for t, t_alone in ((p, p_alone), (exp_avg, avg_alone), (exp_avg_sq, sq_alone)):
+                t.view(t.shape[0], k).copy_(t_alone[:, :k])

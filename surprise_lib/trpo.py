@@ -11,6 +11,11 @@ One update, given a batch of experience and its advantages:
    ``sqrt(2 delta / x^T F x)``, shrunk by a backtracking line search until the
    surrogate improves and the measured KL is within ``delta``.
 
+Written for M stacked policies at once (:mod:`surprise_lib.learning` on the
+layout; a run alone is M = 1). The Fisher matrix of the members' summed KLs
+is block diagonal, so one Fisher-vector product serves every member, and
+conjugate gradient and the line search keep their scalars per member.
+
 The advantages come from :func:`surprise_lib.learning.gae`. The defaults of
 :class:`TRPOSettings` are those of the paper's authors' code (garage): max KL
 0.01, 10 CG iterations, backtracking ratio 0.8 up to 15 times, damping 1e-5.
@@ -18,16 +23,20 @@ The advantages come from :func:`surprise_lib.learning.gae`. The defaults of
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
 from torch.distributions import kl_divergence
-from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from surprise_lib import checks
 from surprise_lib.settings import Settings, setting
+from surprise_lib.stacked import (
+    StackedPolicy,
+    flat_grad,
+    flat_params,
+    set_flat_params,
+    split_flat,
+)
 
 
 @dataclass(frozen=True)
@@ -46,112 +55,123 @@ class TRPOSettings(Settings):
     """line-search steps before the update is rejected; 15 (typical 10-20)"""
 
 
-def conjugate_gradient(
-    matrix_vector: Callable[[torch.Tensor], torch.Tensor],
-    b: torch.Tensor,
-    cg_iterations: int,
-    tolerance: float = 1e-10,
+@dataclass
+class TRPOStepStats:
+    """What one TRPO update did to each member, each (M,)."""
+
+    kl: torch.Tensor
+    backtracks: torch.Tensor
+    accepted: torch.Tensor
+
+
+def conjugate_gradients(
+    matrix_vector, b: torch.Tensor, cg_iterations: int, tolerance: float = 1e-10
 ) -> torch.Tensor:
-    """Approximately solve ``A x = b`` for symmetric positive definite ``A``
-    given only ``v -> A v``; at most ``cg_iterations`` iterations (exact
-    after ``len(b)`` in exact arithmetic)."""
+    """Solve ``A_m x_m = b_m`` for every row m of ``b`` (M, P), given
+    ``v -> A v`` row by row; a member whose residual falls below ``tolerance``
+    stops there (its further iterations would divide by a vanishing residual)."""
     x = torch.zeros_like(b)
-    r = b.clone()
-    p = b.clone()
-    r_dot = r @ r
+    r, p = b.clone(), b.clone()
+    r_dot = (r * r).sum(dim=1)
     for _ in range(cg_iterations):
-        if r_dot < tolerance:
+        active = r_dot >= tolerance
+        if not active.any():
             break
         ap = matrix_vector(p)
-        alpha = r_dot / (p @ ap)
-        x += alpha * p
-        r -= alpha * ap
-        new_r_dot = r @ r
-        p = r + (new_r_dot / r_dot) * p
+        alpha = (r_dot / (p * ap).sum(dim=1)).unsqueeze(1)
+        keep = active.unsqueeze(1)
+        x = torch.where(keep, x + alpha * p, x)
+        r = torch.where(keep, r - alpha * ap, r)
+        new_r_dot = torch.where(active, (r * r).sum(dim=1), r_dot)
+        p = torch.where(keep, r + (new_r_dot / r_dot).unsqueeze(1) * p, p)
         r_dot = new_r_dot
     return x
 
 
-@dataclass
-class TRPOStats:
-    """What one policy update did."""
+def fisher_product(
+    policy: StackedPolicy, obs: torch.Tensor, old_raw: tuple[torch.Tensor, ...], cg_damping: float
+):
+    """``v (M, P) -> (F + cg_damping I) v``, with ``F`` each member's Fisher matrix
+    of its mean KL at the current policy (``old_raw``: its distribution parameters).
 
-    surrogate_before: float
-    surrogate_after: float
-    kl: float
-    backtracks: int
-    accepted: bool
-
-
-def fisher_vector_product(
-    grad_kl: torch.Tensor, params: Sequence[torch.Tensor], v: torch.Tensor, cg_damping: float
-) -> torch.Tensor:
-    """``(F + cg_damping I) v``, with ``F`` the Hessian of the mean KL at the old policy.
-
-    ``grad_kl`` is the flat gradient of the KL with respect to ``params``,
-    built with ``create_graph=True``; differentiating ``grad_kl . v`` once more
-    gives the Hessian-vector product without ever forming ``F``. The graph is
-    kept, so one ``grad_kl`` serves every CG iteration.
+    At the old policy the KL's Hessian is ``J^T H J``: ``J`` the Jacobian of the
+    distribution parameters with respect to the weights, ``H`` the KL's Hessian
+    in those parameters. Each product takes ``J v`` by forward-mode
+    differentiation, ``H`` by double backward on the small output tensor
+    alone, and ``J^T`` by one reverse pass: about half the work of double
+    backward through the whole network, for the same matrix.
     """
-    hv = torch.autograd.grad(grad_kl @ v, params, retain_graph=True)
-    return torch.cat([h.reshape(-1) for h in hv]) + cg_damping * v
+    names = [name for name, _ in policy.named_parameters()]
+    params = tuple(p.detach() for _, p in policy.named_parameters())
+
+    def raw(*weights: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        named = dict(zip(names, weights, strict=True))
+        return torch.func.functional_call(policy, named, (obs,), {"raw": True})
+
+    _, pullback = torch.func.vjp(raw, *params)
+    at = tuple(part.detach().requires_grad_() for part in old_raw)
+    kl = kl_divergence(policy.distribution(old_raw), policy.distribution(at)).mean(dim=1)
+    grad_kl = torch.autograd.grad(kl.sum(), at, create_graph=True)
+
+    def product(v: torch.Tensor) -> torch.Tensor:
+        _, jv = torch.func.jvp(raw, params, split_flat(params, v))
+        terms = sum((g * t).sum() for g, t in zip(grad_kl, jv, strict=True))
+        hjv = torch.autograd.grad(terms, at, retain_graph=True)
+        back = pullback(tuple(h.contiguous() for h in hjv))
+        return torch.cat([b.reshape(b.shape[0], -1) for b in back], dim=1) + cg_damping * v
+
+    return product
 
 
-def trpo_step(
-    policy: torch.nn.Module,
+def trpo_steps(
+    policy: StackedPolicy,
     obs: torch.Tensor,
     act: torch.Tensor,
     advantages: torch.Tensor,
-    settings: TRPOSettings | None = None,
-) -> TRPOStats:
-    """One TRPO update of ``policy`` in place.
+    settings: TRPOSettings,
+) -> TRPOStepStats:
+    """One TRPO update of every member of ``policy`` in place.
 
-    Args:
-        policy: maps (N, obs_dim) observations to a torch distribution.
-        obs, act: (N, obs_dim) and (N, ...) the batch's states and actions.
-        advantages: (N,) advantage estimates (already centred if wanted).
-        settings: the trust region, CG and line search (:class:`TRPOSettings`).
-
-    The update is rejected (parameters restored) if no step in the line
-    search both improves the surrogate and satisfies the KL bound.
-
-    The Fisher-vector products are autograd's double backward through the
-    batch's mean KL.
+    ``obs`` (M, N, obs_dim), ``act`` (M, N, ...), ``advantages`` (M, N). A
+    member whose line search finds no step that improves its surrogate within
+    the trust region keeps its parameters.
     """
-    s = settings or TRPOSettings()
-    params = [p for p in policy.parameters() if p.requires_grad]
+    s = settings
+    params = list(policy.parameters())
     with torch.no_grad():
-        old_dist = policy(obs)
+        old_raw = policy(obs, raw=True)
+        old_dist = policy.distribution(old_raw)
         old_logp = old_dist.log_prob(act)
-
-    # One forward pass serves the surrogate and the KL (equal to old here).
     dist = policy(obs)
-    objective = (torch.exp(dist.log_prob(act) - old_logp) * advantages).mean()
-    grad = torch.cat(
-        [g.reshape(-1) for g in torch.autograd.grad(objective, params, retain_graph=True)]
-    )
-    kl = kl_divergence(old_dist, dist).mean()
-    grad_kl = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
-
-    def fisher(v: torch.Tensor) -> torch.Tensor:
-        return fisher_vector_product(grad_kl, params, v, s.cg_damping)
-
-    direction = conjugate_gradient(fisher, grad, cg_iterations=s.cg_iterations)
-    curvature = direction @ fisher(direction)
-    old_params = parameters_to_vector(params).detach().clone()
-    before = objective.item()
-    if not torch.isfinite(curvature) or curvature <= 0:
-        return TRPOStats(before, before, 0.0, 0, False)
-    full_step = math.sqrt(2 * s.max_kl / curvature.item()) * direction
-
+    objective = (torch.exp(dist.log_prob(act) - old_logp) * advantages).mean(dim=1)
+    grad = flat_grad(objective.sum(), params)
+    fisher = fisher_product(policy, obs, old_raw, s.cg_damping)
+    direction = conjugate_gradients(fisher, grad, cg_iterations=s.cg_iterations)
+    curvature = (direction * fisher(direction)).sum(dim=1)
+    before = objective.detach()
+    old_params = flat_params(params)
+    # A member with no usable curvature takes no step (decided, not accepted).
+    decided = ~(torch.isfinite(curvature) & (curvature > 0))
+    scale = torch.sqrt(2 * s.max_kl / torch.where(decided, 1.0, curvature))
+    full_step = scale.unsqueeze(1) * direction
+    accepted = torch.zeros_like(decided)
+    new_kl = torch.zeros(len(before))
+    backtracks = torch.where(decided, 0, s.max_backtracks)
+    chosen = old_params.clone()
     with torch.no_grad():
         for k in range(s.max_backtracks):
-            vector_to_parameters(old_params + s.backtrack_ratio**k * full_step, params)
+            if decided.all():
+                break
+            candidate = old_params + s.backtrack_ratio**k * full_step
+            set_flat_params(params, candidate)
             new_dist = policy(obs)
-            ratio = torch.exp(new_dist.log_prob(act) - old_logp)
-            after = (ratio * advantages).mean().item()
-            new_kl = kl_divergence(old_dist, new_dist).mean().item()
-            if new_kl <= s.max_kl and after > before and math.isfinite(after):
-                return TRPOStats(before, after, new_kl, k, True)
-        vector_to_parameters(old_params, params)
-    return TRPOStats(before, before, 0.0, s.max_backtracks, False)
+            after = (torch.exp(new_dist.log_prob(act) - old_logp) * advantages).mean(dim=1)
+            kl_k = kl_divergence(old_dist, new_dist).mean(dim=1)
+            ok = ~decided & (kl_k <= s.max_kl) & (after > before) & torch.isfinite(after)
+            chosen = torch.where(ok.unsqueeze(1), candidate, chosen)
+            new_kl = torch.where(ok, kl_k, new_kl)
+            backtracks = torch.where(ok, k, backtracks)
+            accepted |= ok
+            decided |= ok
+        set_flat_params(params, chosen)
+    return TRPOStepStats(new_kl, backtracks, accepted)

@@ -4,11 +4,13 @@ Each function here works on ONE member: its parameters are a plain dict of
 tensors, ``{name: tensor}``, with the names of the stacked module's
 parameters and the member's own slice of each (:func:`member_params`). Every
 update is written from its equation in plain torch, without stacking, so
-that ``tests/test_engine_reference.py`` can hold each member of
-:mod:`surprise_lib.stacked_updates`, :mod:`surprise_lib.stacked_dynamics` and
-:mod:`surprise_lib.batching` to it one by one.
+that ``tests/test_engine_reference.py`` can hold each member of the
+engine's updates (:mod:`surprise_lib.trpo`, :mod:`surprise_lib.ppo`,
+:mod:`surprise_lib.learning`, :mod:`surprise_lib.bc`,
+:mod:`surprise_lib.stacked_dynamics`) and of :mod:`surprise_lib.batching`
+to it one by one.
 
-Nothing here calls the library's updates (stacked or single-run); only its
+Nothing here calls the library's updates; only its
 settings objects are read, for their numbers.
 
 Differences from the engine that change rounding only:
@@ -20,7 +22,7 @@ Differences from the engine that change rounding only:
   which is the same matrix at the old policy, where the KL's gradient in the
   distribution's parameters vanishes;
 - Adam here is Kingma and Ba's update written out; the engine steps with
-  torch's fused kernel (:class:`~surprise_lib.stacked_updates.MemberAdam`)
+  torch's fused kernel (:class:`~surprise_lib.stacked.MemberAdam`)
   or, for the dynamics models, torch's default Adam;
 - the engine accumulates the losses it returns in float32 whatever the
   parameters' precision.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import engine_reference as ref
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,10 +12,9 @@ from surprise_lib.batch_members import MAY_DIFFER
 from surprise_lib.batching import BatchLoop, check_batchable, run_batch
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy
 from surprise_lib.settings import nest
-from surprise_lib.stacked import StackedPolicy, flat_grad, tanh
-from surprise_lib.stacked_updates import MemberAdam, conjugate_gradients, fisher_product
+from surprise_lib.stacked import MemberAdam, StackedPolicy, flat_grad, tanh
 from surprise_lib.teaching import COLUMNS, TeachingConfig, run
-from surprise_lib.trpo import conjugate_gradient
+from surprise_lib.trpo import conjugate_gradients, fisher_product
 
 SMALL = {"epochs": 3, "batch_size": 200, "num_envs": 2}
 
@@ -284,7 +284,7 @@ def test_the_fisher_product_is_the_hessian_of_the_kl(discrete):
     torch.testing.assert_close(product, hessian_v, atol=1e-5, rtol=1e-4)
 
 
-def test_conjugate_gradients_solve_each_member_as_the_single_solver_does():
+def test_conjugate_gradients_solve_each_member_as_the_reference_does():
     torch.manual_seed(1)
     a = torch.randn(3, 6, 6, dtype=torch.float64)
     spd = a @ a.transpose(1, 2) + 6 * torch.eye(6, dtype=torch.float64)
@@ -292,7 +292,7 @@ def test_conjugate_gradients_solve_each_member_as_the_single_solver_does():
     b[2] = 0.0  # a member that is solved from the start
     x = conjugate_gradients(lambda v: torch.einsum("mij,mj->mi", spd, v), b, cg_iterations=6)
     for m in range(3):
-        single = conjugate_gradient(lambda v, m=m: spd[m] @ v, b[m], cg_iterations=6)
+        single = ref.conjugate_gradient(lambda v, m=m: spd[m] @ v, b[m], iterations=6)
         torch.testing.assert_close(x[m], single)
         torch.testing.assert_close(spd[m] @ x[m], b[m])
 

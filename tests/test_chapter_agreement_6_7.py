@@ -2,7 +2,7 @@
 
 Each chapter tags the cells holding them with ``simplified``; this test runs
 exactly those cells and compares what they define with `surprise_lib`:
-chapter 6's imitation loss and cloning loop with `surprise_lib.bc`, chapter
+chapter 6's imitation loss and cloning loop with `surprise_lib.bc`'s, chapter
 7's epoch with the engine's `BatchLoop.epoch`.
 """
 
@@ -15,8 +15,9 @@ import pytest
 import torch
 from notebook_cells import simplified
 
-from surprise_lib.bc import CloneSettings, behaviour_clone, imitation_loss
+from surprise_lib.bc import CloneSettings, clone_students, imitation_loss
 from surprise_lib.policies import GaussianPolicy
+from surprise_lib.stacked import MemberAdam, StackedPolicy
 from surprise_lib.teaching import BatchLoop, TeachingConfig
 
 torch.set_num_threads(1)
@@ -48,7 +49,8 @@ def test_chapter6_loss_by_hand_matches_library(chapter6):
 
 
 def test_chapter6_clone_by_hand_matches_library(chapter6):
-    """clone_by_hand and behaviour_clone take the same steps from the same start (rel. 1e-5)."""
+    """clone_by_hand and the engine's clone_students (a stack of one) take the same steps
+    from the same start (rel. 1e-5: torch's fused Adam rounds otherwise)."""
     obs, act = _data(1, n=203)  # not a multiple of the 16 minibatches
     torch.manual_seed(1)
     a = GaussianPolicy(3, 2, hidden_sizes=(16, 16))
@@ -57,10 +59,12 @@ def test_chapter6_clone_by_hand_matches_library(chapter6):
         a, torch.optim.Adam(a.parameters(), lr=1e-3), obs, act,
         minibatches=16, epochs=3, generator=torch.Generator().manual_seed(2),
     )  # fmt: skip
-    losses_b = behaviour_clone(
-        b, torch.optim.Adam(b.parameters(), lr=1e-3), obs, act,
-        CloneSettings(minibatches_per_epoch=16, passes=3), torch.Generator().manual_seed(2),
-    )  # fmt: skip
+    stack = StackedPolicy([b])
+    losses_b = clone_students(
+        stack, MemberAdam(stack.parameters(), lr=1e-3), obs[None], act[None],
+        CloneSettings(minibatches_per_epoch=16, passes=3), [torch.Generator().manual_seed(2)],
+    )[0].tolist()  # fmt: skip
+    stack.write_member(0, b)
     assert len(losses_a) == len(losses_b)
     np.testing.assert_allclose(losses_a, losses_b, rtol=1e-5)
     for p, q in zip(a.parameters(), b.parameters(), strict=True):

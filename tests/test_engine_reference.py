@@ -1,7 +1,7 @@
 """Every stacked update of the engine, member by member, against ``engine_reference``.
 
 Each test builds three members that differ (their own seeds, weights,
-log-stds and data), runs one update of :mod:`surprise_lib.stacked_updates`,
+log-stds and data), runs one update of the engine,
 :mod:`surprise_lib.stacked_dynamics`, :mod:`surprise_lib.stacked_rollout` or
 :meth:`surprise_lib.batching.BatchLoop._shaped_reward` on all of them at
 once, and then checks each member alone against the per-member reference of
@@ -27,24 +27,20 @@ import torch
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from surprise_lib import stacked_updates
+from surprise_lib import trpo
 from surprise_lib.batching import BatchLoop
+from surprise_lib.bc import clone_students
 from surprise_lib.config import TeachingConfig
 from surprise_lib.dynamics import AUTHORS_CODE_FIT, AUTHORS_MODEL, BOOK_MODEL, GaussianDynamics
 from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
+from surprise_lib.learning import centre, fit_values
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
-from surprise_lib.stacked import StackedPolicy, StackedValue
+from surprise_lib.ppo import ppo_steps
+from surprise_lib.stacked import MemberAdam, StackedPolicy, StackedValue
 from surprise_lib.stacked_dynamics import StackedDynamics
 from surprise_lib.stacked_rollout import StackedSampler
-from surprise_lib.stacked_updates import (
-    MemberAdam,
-    centre,
-    clone_students,
-    fit_values,
-    ppo_steps,
-    trpo_steps,
-)
 from surprise_lib.surprise import shaped_reward
+from surprise_lib.trpo import trpo_steps
 
 M = 3  # members per test; the engine never sees a batch of one (see surprise_lib.stacked)
 N = 256  # rows per member: a quarter of the classic-control tasks' batch of 1000
@@ -228,14 +224,14 @@ def test_the_trpo_comparison_fails_when_the_engines_cg_is_wrong(monkeypatch):
     # The float32 comparison of TRPO_CASES against an engine whose conjugate
     # gradient stops one iteration short (9 instead of TRPO's 10): its
     # step is 7.6e-2 of the largest change away, 760 times the tolerance.
-    right = stacked_updates.conjugate_gradients
+    right = trpo.conjugate_gradients
 
     def one_short(matrix_vector, b, cg_iterations, tolerance=1e-10):
         return right(matrix_vector, b, cg_iterations - 1, tolerance)
 
     policy = members("gaussian")
     inputs = data(policy)
-    monkeypatch.setattr(stacked_updates, "conjugate_gradients", one_short)
+    monkeypatch.setattr(trpo, "conjugate_gradients", one_short)
     with pytest.raises(AssertionError, match="member 0: .* differs from the reference"):
         check_trpo(policy, *inputs, TRPO, TRPO_FLOAT32)
 
@@ -243,14 +239,14 @@ def test_the_trpo_comparison_fails_when_the_engines_cg_is_wrong(monkeypatch):
 def test_the_trpo_comparison_ignores_the_length_of_the_cg_solution(monkeypatch):
     # Scaling CG's answer changes nothing: the step is x * sqrt(2 max_kl / x^T F x),
     # the same for 1.5 x. So a wrong scale is no error, and the comparison agrees.
-    right = stacked_updates.conjugate_gradients
+    right = trpo.conjugate_gradients
 
     def longer(matrix_vector, b, cg_iterations, tolerance=1e-10):
         return 1.5 * right(matrix_vector, b, cg_iterations, tolerance)
 
     policy = members("gaussian", dtype=torch.float64)
     inputs = data(policy)
-    monkeypatch.setattr(stacked_updates, "conjugate_gradients", longer)
+    monkeypatch.setattr(trpo, "conjugate_gradients", longer)
     check_trpo(policy, *inputs, TRPO, 1e-10)
 
 

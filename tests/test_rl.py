@@ -1,4 +1,7 @@
-"""TRPO, PPO, behaviour cloning and the rollout: math against closed forms."""
+"""TRPO, PPO, behaviour cloning and the rollout: math against closed forms.
+
+The updates are the engine's, written over a leading member axis; a lone
+policy is a stack of one (``StackedPolicy([policy])``, data ``x[None]``)."""
 
 from __future__ import annotations
 
@@ -10,11 +13,12 @@ from torch.distributions import kl_divergence
 from torch.nn.utils import parameters_to_vector
 
 import surprise_lib  # noqa: F401
-from surprise_lib.bc import CloneSettings, behaviour_clone, imitation_loss
+from surprise_lib.bc import CloneSettings, clone_students, imitation_loss
 from surprise_lib.learning import gae
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, make_policy
 from surprise_lib.rollout import Sampler, action_sampler, make_vec_env, numpy_mlp
-from surprise_lib.trpo import TRPOSettings, conjugate_gradient, fisher_vector_product, trpo_step
+from surprise_lib.stacked import MemberAdam, StackedPolicy
+from surprise_lib.trpo import TRPOSettings, conjugate_gradients, fisher_product, trpo_steps
 
 torch.set_num_threads(1)
 
@@ -61,10 +65,14 @@ def test_conjugate_gradient_matches_linalg_solve():
     m = torch.randn(30, 30, generator=gen, dtype=torch.float64)
     a = m @ m.T + 0.5 * torch.eye(30, dtype=torch.float64)
     b = torch.randn(30, generator=gen, dtype=torch.float64)
-    x = conjugate_gradient(lambda v: a @ v, b, cg_iterations=60, tolerance=1e-20)
+
+    def solve(iterations, **kwargs):  # one member: rows of (1, 30)
+        return conjugate_gradients(lambda v: v @ a.T, b[None], iterations, **kwargs)[0]
+
+    x = solve(60, tolerance=1e-20)
     torch.testing.assert_close(x, torch.linalg.solve(a, b), rtol=1e-8, atol=1e-8)
     # Ten iterations already give a direction well aligned with the solution.
-    x10 = conjugate_gradient(lambda v: a @ v, b, cg_iterations=10)
+    x10 = solve(10)
     cos = torch.nn.functional.cosine_similarity(x10, torch.linalg.solve(a, b), dim=0)
     assert cos > 0.9
 
@@ -94,20 +102,19 @@ def test_fisher_vector_product_is_the_kl_hessian(discrete):
     torch.manual_seed(0)
     policy = CategoricalPolicy(3, 3, (4,)) if discrete else GaussianPolicy(3, 2, (4,))
     obs = torch.randn(16, 3)
-    mean_kl = fisher_setup(policy, obs)
-    theta = parameters_to_vector(policy.parameters()).detach()
+    # The engine's product, as trpo_steps calls it, for a stack of one policy; the
+    # Hessian over the stack's parameters, in their order.
+    stacked = StackedPolicy([policy])
+    mean_kl = fisher_setup(stacked, obs[None])
+    theta = parameters_to_vector(stacked.parameters()).detach()
     hessian = torch.autograd.functional.hessian(mean_kl, theta)
-    # The library's product, as trpo_step calls it (double backward through grad KL).
-    params = list(policy.parameters())
     with torch.no_grad():
-        old = policy(obs)
-    kl = kl_divergence(old, policy(obs)).mean()
-    grad_kl = torch.cat([g.reshape(-1) for g in torch.autograd.grad(kl, params, create_graph=True)])
+        old_raw = stacked(obs[None], raw=True)
     v = torch.randn_like(theta)
-    hv = fisher_vector_product(grad_kl, params, v, cg_damping=0.0)
+    hv = fisher_product(stacked, obs[None], old_raw, cg_damping=0.0)(v[None])[0]
     torch.testing.assert_close(hv, hessian @ v, rtol=1e-4, atol=1e-5)
     # Damping adds damping * v, exactly.
-    damped = fisher_vector_product(grad_kl, params, v, cg_damping=0.1)
+    damped = fisher_product(stacked, obs[None], old_raw, cg_damping=0.1)(v[None])[0]
     torch.testing.assert_close(damped, hv + 0.1 * v)
 
 
@@ -122,12 +129,17 @@ def test_line_search_never_violates_the_kl_bound(discrete, max_kl):
             old = policy(obs)
             act = old.sample()
         adv = torch.randn(256) * 10 ** (seed - 1)  # advantage scales 0.1 .. 100
-        stats = trpo_step(policy, obs, act, adv, TRPOSettings(max_kl=max_kl))
+        stacked = StackedPolicy([policy])
+        stats = trpo_steps(stacked, obs[None], act[None], adv[None], TRPOSettings(max_kl=max_kl))
+        stacked.write_member(0, policy)
         with torch.no_grad():
-            kl = kl_divergence(old, policy(obs)).mean().item()
+            new = policy(obs)
+            kl = kl_divergence(old, new).mean().item()
+            after = (torch.exp(new.log_prob(act) - old.log_prob(act)) * adv).mean()
         assert kl <= max_kl * (1 + 1e-6)
-        if stats.accepted:
-            assert stats.surrogate_after > stats.surrogate_before
+        assert stats.kl[0].item() == pytest.approx(kl, rel=1e-4, abs=1e-9)
+        if stats.accepted[0]:
+            assert after > adv.mean()  # the surrogate improved on the old policy's
             assert kl > 0
 
 
@@ -136,11 +148,12 @@ def test_rejected_step_restores_the_policy():
     policy = GaussianPolicy(3, 1, (8,))
     obs = torch.randn(64, 3)
     act = policy(obs).sample()
-    before = parameters_to_vector(policy.parameters()).detach().clone()
+    stacked = StackedPolicy([policy])
+    before = parameters_to_vector(stacked.parameters()).detach().clone()
     # Zero advantages: no step can improve the surrogate.
-    stats = trpo_step(policy, obs, act, torch.zeros(64))
-    assert not stats.accepted
-    torch.testing.assert_close(parameters_to_vector(policy.parameters()), before, rtol=0, atol=0)
+    stats = trpo_steps(stacked, obs[None], act[None], torch.zeros(1, 64), TRPOSettings())
+    assert not stats.accepted[0] and stats.kl[0] == 0
+    torch.testing.assert_close(parameters_to_vector(stacked.parameters()), before, rtol=0, atol=0)
 
 
 @pytest.mark.parametrize("discrete", [False, True])
@@ -153,11 +166,14 @@ def test_behaviour_cloning_drives_the_imitation_loss_down(discrete):
     else:
         act = torch.tanh(obs[:, :2] @ torch.tensor([[1.0, -0.5], [0.3, 0.8]]))
         student = GaussianPolicy(4, 2, (32, 32))
-    optimizer = torch.optim.Adam(student.parameters(), lr=1e-3)
+    stacked = StackedPolicy([student])
+    optimizer = MemberAdam(stacked.parameters(), lr=1e-3)
+    generators = [torch.Generator().manual_seed(0)]
     with torch.no_grad():
         start = imitation_loss(student, obs, act).item()
-    for _ in range(30):
-        behaviour_clone(student, optimizer, obs, act, CloneSettings(minibatches_per_epoch=16))
+    settings = CloneSettings(minibatches_per_epoch=16, passes=30)
+    clone_students(stacked, optimizer, obs[None], act[None], settings, generators)
+    stacked.write_member(0, student)
     with torch.no_grad():
         end = imitation_loss(student, obs, act).item()
     assert end < start - 0.5
@@ -165,7 +181,7 @@ def test_behaviour_cloning_drives_the_imitation_loss_down(discrete):
         agreement = (student(obs).probs.argmax(-1) == act).float().mean()
         assert agreement > 0.95
     with pytest.raises(ValueError, match="at least one"):
-        behaviour_clone(student, optimizer, obs[:0], act[:0])
+        clone_students(stacked, optimizer, obs[None, :0], act[None, :0], settings, generators)
 
 
 def test_sampler_batches_are_real_transitions():

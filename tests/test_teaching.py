@@ -251,11 +251,11 @@ def test_our_trpo_matches_sb3_contrib_on_cartpole():
     settings = LearnerSettings(trpo=TRPOSettings(cg_damping=0.1))
     ours, theirs = [], []
     for seed in range(3):
-        learner, _ = train(
+        trained, _ = train(
             "CartPole-v1", epochs=20, batch_size=1000, num_envs=2, seed=seed, settings=settings
         )
 
-        def act(obs, policy=learner.policy):
+        def act(obs, policy=trained):
             with torch.no_grad():
                 return int(policy(torch.as_tensor(obs)[None]).sample()[0])
 
