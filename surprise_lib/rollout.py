@@ -1,24 +1,21 @@
-"""Sampling a batch of experience from N environment copies at once.
+"""The parts of sampling experience: environments, actions and the batch.
 
-One policy forward pass per step serves all copies. The copies run with
-gymnasium's ``SAME_STEP`` autoreset: a copy whose episode ends (goal, track
-limit, torso limit, time limit) is reset within that step, and the true last
-observation comes back in ``info["final_obs"]``, so every slot of a batch
-holds a real transition. With 500-step episodes and 500 steps per copy per
-batch this is garage's "whole episodes of batch_size steps" per epoch; an
-episode cut by the end of a batch is bootstrapped from the value function in
-GAE, continues in the next batch, and is reported when it ends.
+- :func:`make_vec_env`, N copies of a task as one vector environment with
+  gymnasium's ``SAME_STEP`` autoreset (the library's batched classic-control
+  and HalfCheetah environments for its own ids);
+- :func:`env_action`, a sampled action as the environment applies it;
+- :func:`numpy_mlp` and :func:`action_sampler`, one policy's actions drawn in
+  numpy (the replays and the renderer use them);
+- :class:`Batch`, time-major experience.
 
-The episode bookkeeping (return, length, whether any reward was earned) is
-three numpy arrays updated in place: gymnasium's ``RecordEpisodeStatistics``
-would add a dict per step and still not record "success".
+:class:`~surprise_lib.stacked_rollout.StackedSampler` collects the batches,
+for one policy or for M stacked ones.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -160,123 +157,3 @@ class Batch:
         """One field with (T, N) merged into T*N rows."""
         value = getattr(self, name)
         return value.reshape(-1, *value.shape[2:])
-
-
-class Sampler:
-    """Collects batches from N environment copies, carrying episodes over.
-
-    Episodes run on across calls: an episode still in progress when a batch
-    ends continues in the next one (with the updated policy), and each batch
-    reports only the episodes that ended inside it. With ``steps_per_env``
-    equal to the episode length and no early terminations, every batch is
-    exactly one whole episode per copy.
-
-    Args:
-        envs: a vector env with ``SAME_STEP`` autoreset (see :func:`make_vec_env`).
-        action_seed: seeds the generator that draws the actions (an int or a
-            ``numpy.random.SeedSequence``).
-        reset_seed: seeds the copies' start states (copy i gets ``reset_seed + i``).
-    """
-
-    def __init__(
-        self,
-        envs: gym.vector.VectorEnv,
-        action_seed: int | np.random.SeedSequence | None = None,
-        reset_seed: int | None = None,
-    ) -> None:
-        mode = envs.metadata.get("autoreset_mode")
-        if mode != AutoresetMode.SAME_STEP:
-            raise ValueError(
-                f"Sampler needs a vector env with SAME_STEP autoreset, got {mode!r}; "
-                "build it with surprise_lib.rollout.make_vec_env"
-            )
-        self.envs = envs
-        self.rng = np.random.default_rng(action_seed)
-        n = envs.num_envs
-        self._obs, _ = envs.reset(seed=reset_seed)
-        self._return = np.zeros(n)
-        self._length = np.zeros(n, dtype=np.int64)
-        self._hit = np.zeros(n, dtype=bool)
-        self.total_steps = 0
-
-    def collect(self, policy: nn.Module, steps_per_env: int) -> Batch:
-        """Run ``policy`` for ``steps_per_env`` steps in every copy.
-
-        ``policy`` maps (N, obs_dim) float32 observations to a distribution.
-        """
-        envs, n = self.envs, self.envs.num_envs
-        act_space = envs.single_action_space
-        discrete = isinstance(act_space, spaces.Discrete)
-        act_shape = () if discrete else act_space.shape
-        act_dtype = np.int64 if discrete else np.float32
-        # numpy buffers: writing a row costs a fraction of a torch index-assign.
-        shape = (steps_per_env, n)
-        obs_buf = np.empty((*shape, envs.single_observation_space.shape[0]), dtype=np.float32)
-        next_buf = np.empty_like(obs_buf)
-        act_buf = np.empty((*shape, *act_shape), dtype=act_dtype)
-        env_act_buf = np.empty_like(act_buf)
-        rew_buf = np.empty(shape, dtype=np.float32)
-        term_buf = np.empty(shape, dtype=bool)
-        done_buf = np.empty(shape, dtype=bool)
-        episodes: tuple[list, list, list] = ([], [], [])
-
-        draw = action_sampler(policy, self.rng)
-        obs = self._obs
-        for t in range(steps_per_env):
-            obs_buf[t] = obs
-            act_buf[t] = draw(obs_buf[t])
-            env_act_buf[t] = env_action(act_buf[t], act_space)
-            obs, reward, terminated, truncated, info = envs.step(env_act_buf[t])
-            done = terminated | truncated
-            next_buf[t] = obs
-            rew_buf[t], term_buf[t], done_buf[t] = reward, terminated, done
-            self._return += reward
-            self._length += 1
-            self._hit |= reward > 0
-            if done.any():
-                self._finish(done, info, next_buf[t], episodes)
-        self._obs = obs
-        self.total_steps += steps_per_env * n
-        return Batch(
-            *(torch.from_numpy(b) for b in (obs_buf, act_buf, env_act_buf, next_buf)),
-            *(torch.from_numpy(b) for b in (rew_buf, term_buf, done_buf)),
-            *episodes,
-        )
-
-    def _finish(self, done: np.ndarray, info: dict[str, Any], next_obs, episodes) -> None:
-        """Record the episodes that just ended and put their true last observation
-        (not the new start state) into ``next_obs``."""
-        rows = np.flatnonzero(done)
-        next_obs[rows] = np.stack(info["final_obs"][rows]).astype(np.float32)
-        episodes[0].extend(self._return[rows].tolist())
-        episodes[1].extend(self._length[rows].tolist())
-        episodes[2].extend(self._hit[rows].tolist())
-        self._return[rows], self._length[rows], self._hit[rows] = 0.0, 0, False
-
-    # ------------------------------------------------------------------ state
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue sampling exactly: the action generator,
-        the episode bookkeeping, the current observations and the environments'
-        own state (see :func:`surprise_lib.envs.vector_state`)."""
-        from surprise_lib.envs import vector_state
-
-        return {
-            "rng": self.rng.bit_generator.state,
-            "obs": torch.from_numpy(self._obs.copy()),
-            "return": torch.from_numpy(self._return.copy()),
-            "length": torch.from_numpy(self._length.copy()),
-            "hit": torch.from_numpy(self._hit.copy()),
-            "total_steps": self.total_steps,
-            "envs": vector_state(self.envs),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        from surprise_lib.envs import load_vector_state
-
-        self.rng.bit_generator.state = state["rng"]
-        self._obs = state["obs"].numpy().copy()
-        self._return = state["return"].numpy().copy()
-        self._length = state["length"].numpy().copy()
-        self._hit = state["hit"].numpy().copy()
-        self.total_steps = int(state["total_steps"])
-        load_vector_state(self.envs, state["envs"])

@@ -1,13 +1,25 @@
-"""Collecting the batches of M members from one vector environment.
+"""Collecting batches of experience: :class:`StackedSampler`.
 
-:class:`StackedSampler` does for M members what M
-:class:`~surprise_lib.rollout.Sampler`\\ s would do, with one batched
-environment of M x N copies (member m owns copies m*N ... m*N + N - 1, each
-seeded as the member's own Sampler seeds it) and one numpy forward pass of
-the M stacked policies per step. Each member draws its actions from its own
-generator. numpy's stacked matrix product multiplies each member's slice as
-the single product does, and the physics is elementwise, so member m's
-batch is the one its own Sampler would have collected, bit for bit.
+M members' policies act in one vector environment of M x N copies (member m
+owns copies m*N ... m*N + N - 1, its copy i started from its reset seed plus
+i), with one numpy forward pass of the M stacked policies per step and each
+member's actions drawn from its own generator. A lone policy is a stack of
+one. numpy's stacked matrix product multiplies each member's slice as the
+single product does, and the physics is elementwise, so member m's batch
+does not depend on the other members, bit for bit.
+
+The copies run with gymnasium's ``SAME_STEP`` autoreset: a copy whose
+episode ends (goal, track limit, torso limit, time limit) is reset within
+that step, and the true last observation comes back in
+``info["final_obs"]``, so every slot of a batch holds a real transition.
+Episodes run on across calls: with 500-step episodes and 500 steps per copy
+per batch this is garage's "whole episodes of batch_size steps" per epoch;
+an episode cut by the end of a batch is bootstrapped from the value function
+in GAE, continues in the next batch (with the updated policy), and is
+reported in the batch in which it ends. The episode bookkeeping (return,
+length, whether any reward was earned) is three numpy arrays updated in
+place: gymnasium's ``RecordEpisodeStatistics`` would add a dict per step and
+still not record "success".
 """
 
 from __future__ import annotations
@@ -18,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium import spaces
+from torch import nn
 
 from surprise_lib.rollout import Batch, env_action, make_vec_env
 from surprise_lib.stacked import StackedMLP, StackedPolicy, tanh
@@ -52,7 +65,7 @@ def stacked_action_sampler(
     policy: StackedPolicy, rngs: Sequence[np.random.Generator]
 ) -> Callable[[np.ndarray], np.ndarray]:
     """``obs (M, n, obs_dim) -> actions (M, n, ...)``, member m's drawn with ``rngs[m]``
-    exactly as :func:`surprise_lib.rollout.action_sampler` draws them; M is
+    exactly as :func:`surprise_lib.rollout.action_sampler` draws one policy's; M is
     ``len(rngs)``, the policy's first members (a batch's ballast comes last)."""
     forward = numpy_stacked_mlp(policy.net, len(rngs))
     if policy.discrete:
@@ -111,11 +124,15 @@ class StackedSampler:
     def single_action_space(self) -> spaces.Space:
         return self.envs.single_action_space
 
-    def collect(self, policy: StackedPolicy, steps_per_env: int) -> list[Batch]:
+    def collect(self, policy: StackedPolicy | nn.Module, steps_per_env: int) -> list[Batch]:
         """Run every member's policy for ``steps_per_env`` steps in each of its
         copies; one :class:`~surprise_lib.rollout.Batch` per member. ``policy``
-        may stack more members than the sampler has (a batch's ballast, last):
+        is a :class:`~surprise_lib.stacked.StackedPolicy`, or for a sampler of
+        one member a single policy of :mod:`surprise_lib.policies`. It may
+        stack more members than the sampler has (a batch's ballast, last):
         they take no steps."""
+        if not isinstance(policy, StackedPolicy):
+            policy = StackedPolicy([policy])
         m, n, envs = self.members, self.n, self.envs
         act_space = envs.single_action_space
         discrete = isinstance(act_space, spaces.Discrete)

@@ -16,8 +16,9 @@ import surprise_lib  # noqa: F401
 from surprise_lib.bc import CloneSettings, clone_students, imitation_loss
 from surprise_lib.learning import gae
 from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, make_policy
-from surprise_lib.rollout import Sampler, action_sampler, make_vec_env, numpy_mlp
+from surprise_lib.rollout import action_sampler, make_vec_env, numpy_mlp
 from surprise_lib.stacked import MemberAdam, StackedPolicy
+from surprise_lib.stacked_rollout import StackedSampler
 from surprise_lib.trpo import TRPOSettings, conjugate_gradients, fisher_product, trpo_steps
 
 torch.set_num_threads(1)
@@ -187,10 +188,9 @@ def test_behaviour_cloning_drives_the_imitation_loss_down(discrete):
 def test_sampler_batches_are_real_transitions():
     """Every slot holds a transition of the environment: next_obs is what the
     env returned, obs of the next step is next_obs unless the episode ended."""
-    envs = make_vec_env("surprise_lib/CartPoleSwingUp-v0", 3, x_limit=0.5)
-    sampler = Sampler(envs, action_seed=0, reset_seed=0)
-    policy = make_policy(envs.single_observation_space, envs.single_action_space, (8,))
-    batch = sampler.collect(policy, 200)
+    sampler = StackedSampler("surprise_lib/CartPoleSwingUp-v0", 3, {"x_limit": 0.5}, [0], [0])
+    policy = make_policy(sampler.single_observation_space, sampler.single_action_space, (8,))
+    [batch] = sampler.collect(policy, 200)
     assert batch.obs.shape == (200, 3, 5) and batch.act.shape == (200, 3)
     assert batch.done.any(), "a 0.5 m track should end episodes"
     follows = ~batch.done[:-1]
@@ -238,35 +238,25 @@ def test_numpy_sampler_matches_the_torch_policy():
 def test_sampler_next_obs_is_the_final_observation_not_the_reset():
     """With SAME_STEP autoreset the env returns the new start state; the batch
     must hold the true last observation of the finished episode instead."""
-    envs = make_vec_env("surprise_lib/CartPoleSwingUp-v0", 2, x_limit=0.3)
-    sampler = Sampler(envs, action_seed=1, reset_seed=1)
-    policy = make_policy(envs.single_observation_space, envs.single_action_space, (8,))
-    batch = sampler.collect(policy, 300)
+    sampler = StackedSampler("surprise_lib/CartPoleSwingUp-v0", 2, {"x_limit": 0.3}, [1], [1])
+    policy = make_policy(sampler.single_observation_space, sampler.single_action_space, (8,))
+    [batch] = sampler.collect(policy, 300)
     ended = batch.next_obs[batch.terminated]
     assert len(ended) > 0
     # Terminated by the track limit: the final cart position is beyond it.
     assert (ended[:, 0].abs() > 0.3).all()
 
 
-def test_sampler_refuses_next_step_autoreset():
-    envs = gym.make_vec(
-        "surprise_lib/SparseMountainCar-v0", num_envs=2, vectorization_mode="vector_entry_point"
-    )
-    with pytest.raises(ValueError, match="SAME_STEP"):
-        Sampler(envs)
-
-
 def test_sampler_state_round_trip_continues_exactly():
     """Saving and loading a sampler mid-run gives the same next batch."""
     for env_id in ("surprise_lib/SparseMountainCar-v0", "surprise_lib/SparseHalfCheetah-v0"):
-        envs_a, envs_b = make_vec_env(env_id, 2), make_vec_env(env_id, 2)
+        a = StackedSampler(env_id, 2, {}, [3], [4])
         torch.manual_seed(0)
-        policy = make_policy(envs_a.single_observation_space, envs_a.single_action_space, (8,))
-        a = Sampler(envs_a, action_seed=3, reset_seed=4)
+        policy = make_policy(a.single_observation_space, a.single_action_space, (8,))
         a.collect(policy, 60)
-        b = Sampler(envs_b, action_seed=99, reset_seed=99)
+        b = StackedSampler(env_id, 2, {}, [99], [99])
         b.load_state_dict(a.state_dict())
-        batch_a, batch_b = a.collect(policy, 600), b.collect(policy, 600)
+        [batch_a], [batch_b] = a.collect(policy, 600), b.collect(policy, 600)
         for name in ("obs", "act", "next_obs", "reward", "done"):
             torch.testing.assert_close(
                 getattr(batch_a, name), getattr(batch_b, name), rtol=0, atol=0
