@@ -21,12 +21,13 @@ import numpy as np
 import pandas as pd
 from matplotlib.patches import Rectangle
 from PIL import Image, PngImagePlugin
-from scipy.stats import t as t_dist
+from scipy.stats import ttest_ind_from_stats
 
 from surprise_lib import checks, figure_text, plots
 from surprise_lib.analysis import compare, per_seed, wilson_interval
 from surprise_lib.envs import EPISODE_STEPS, EXPERIMENTS, MOUNTAINCAR
 from surprise_lib.results import ResultsError, load
+from surprise_lib.stats import mean_half_width
 from surprise_lib.sweeps import ETA_MULTIPLIERS, eta_grid_values
 
 __all__ = [
@@ -104,9 +105,7 @@ def final_returns(runs: pd.DataFrame, column: str) -> pd.DataFrame:
         .agg(["mean", "std", "count"])
         .rename(columns={"count": "seeds"})
     )
-    n = stats.seeds.to_numpy()
-    with np.errstate(invalid="ignore", divide="ignore"):
-        half = t_dist.ppf(0.975, np.where(n > 1, n - 1, np.nan)) * stats["std"] / np.sqrt(n)
+    half = mean_half_width(stats["std"], stats.seeds)
     return stats.assign(low=stats["mean"] - half, high=stats["mean"] + half)
 
 
@@ -130,8 +129,9 @@ def goal_shares(runs: pd.DataFrame, column: str = "teacher_return") -> pd.DataFr
 def differs_from_paper(finals: pd.DataFrame, experiment: str) -> pd.Series:
     """Per cell of ``finals`` (:func:`final_returns`): whether it differs from
     the paper's cell, that is, whether Welch's 95 % interval of the difference
-    of their means excludes 0. False where either cell has fewer than two
-    seeds, where both have no spread, and for the paper's cell itself.
+    of their means excludes 0 (Welch's p below 0.05, from scipy). False where
+    either cell has fewer than two seeds, where both have no spread, and for
+    the paper's cell itself.
 
     (A cell's own interval against the paper's cell's mean would call two
     cells different whenever one has no spread, as a cell whose every seed
@@ -141,13 +141,15 @@ def differs_from_paper(finals: pd.DataFrame, experiment: str) -> pd.Series:
     if finals.empty or paper not in finals.index:
         return pd.Series(False, index=finals.index, dtype=bool)
     ref = finals.loc[paper]
-    n, var = finals.seeds.astype(float), finals["std"].astype(float) ** 2
-    a, b = var / n, float(ref["std"]) ** 2 / float(ref.seeds)
+    n = finals.seeds.astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):
-        df = (a + b) ** 2 / (a**2 / (n - 1) + b**2 / (float(ref.seeds) - 1))
-        half = t_dist.ppf(0.975, df) * np.sqrt(a + b)
-    gap = (finals["mean"] - float(ref["mean"])).abs()
-    return ((gap > half) & np.isfinite(half) & (n > 1) & (float(ref.seeds) > 1)).astype(bool)
+        _, p = ttest_ind_from_stats(
+            finals["mean"].to_numpy(float), finals["std"].to_numpy(float), n.to_numpy(),
+            float(ref["mean"]), float(ref["std"]), float(ref.seeds), equal_var=False,
+        )  # fmt: skip
+    p = pd.Series(p, index=finals.index)
+    spread = (finals["std"].astype(float) > 0) | (float(ref["std"]) > 0)  # else no test
+    return ((p < 0.05) & spread & (n > 1) & (float(ref.seeds) > 1)).astype(bool)
 
 
 def _per_run(runs: pd.DataFrame, column: str) -> pd.DataFrame:
@@ -166,9 +168,7 @@ def goal_table(runs: pd.DataFrame, column: str = "teacher_return") -> pd.DataFra
     """Per cell, how many seeds earned the goal at all (final ``column`` above 0)."""
     if runs.empty:
         return pd.DataFrame()
-    per_run = _per_run(runs, column)
-    reached = per_run.assign(value=per_run.value > 0)
-    return reached.groupby(["eta0_teacher", "eta0_student"]).value.sum().unstack("eta0_student")
+    return goal_shares(runs, column)["reached"].unstack("eta0_student")
 
 
 def pooled(runs: pd.DataFrame, by: str = "eta0_student") -> pd.DataFrame:

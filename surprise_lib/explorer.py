@@ -30,13 +30,13 @@ import ipywidgets as w
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-from scipy.stats import t as t_dist
 
 from surprise_lib import checks, plots
 from surprise_lib.batching import BatchLoop
 from surprise_lib.config import TeachingConfig
 from surprise_lib.envs import EXPERIMENTS, MOUNTAINCAR
 from surprise_lib.eta_grid import LAST, cell_figure, final_returns, goal_shares, grid_runs, png
+from surprise_lib.stats import mean_half_width
 from surprise_lib.sweeps import ETA_GRID_EXPERIMENTS, ETA_MULTIPLIERS, eta_grid_values
 from surprise_lib.training import train
 
@@ -50,11 +50,18 @@ __all__ = ["LIVE_MAX_STEPS", "grid_explorer", "live_config", "live_control", "li
 LIVE_MAX_STEPS = 120_000
 
 
+def _number(x: float) -> str:
+    """One decimal, with a true minus sign."""
+    return f"{x:.1f}".replace("-", "\u2212")
+
+
 def _interval(row: pd.Series) -> str:
-    """'42 (95 % interval 0 to 131)', or the mean alone for one seed or no spread."""
+    """'42.0 (95 % interval 0.0 to 131.0)', or the mean alone for one seed or no
+    spread. The interval is clipped at 0, the least return of the sparse tasks."""
     if not np.isfinite(row["low"]) or row["high"] <= row["low"]:
-        return f"{row['mean']:.1f}"
-    return f"{row['mean']:.1f} (95 % interval {row['low']:.1f} to {row['high']:.1f})"
+        return _number(row["mean"])
+    low = max(0.0, row["low"])
+    return f"{_number(row['mean'])} (95 % interval {_number(low)} to {_number(row['high'])})"
 
 
 def _caption(finals: dict[str, pd.DataFrame], experiment: str, cell: tuple[float, float]) -> str:
@@ -237,7 +244,7 @@ def live_figure(history: pd.DataFrame, cfg: TeachingConfig, grid: pd.DataFrame) 
             label = f"{who}, grid η0_T = {cell[0]:g}, η0_S = {cell[1]:g} ({n} seeds)"
             ax.plot(mean.index, mean.values, color=colour, ls="--", lw=1.2, label=label)
             if n > 1:  # the grid cell's t 95 % interval of the mean, epoch by epoch
-                half = t_dist.ppf(0.975, n - 1) * by_epoch.std() / np.sqrt(n)
+                half = mean_half_width(by_epoch.std(), n)
                 ax.fill_between(mean.index, mean - half, mean + half, color=colour, alpha=0.08,
                                 hatch="//", lw=0)  # fmt: skip
     title = f"{cfg.experiment}, η0_T = {cfg.eta0_teacher:g}, η0_S = {cfg.eta0_student:g}"

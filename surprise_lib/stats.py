@@ -26,6 +26,7 @@ __all__ = [
     "Comparison",
     "compare",
     "decide",
+    "mean_half_width",
     "per_seed",
     "success_rate",
     "tost",
@@ -54,6 +55,18 @@ def wilson_interval(successes: int, n: int, alpha: float = 0.05) -> tuple[float,
         return float("nan"), float("nan")
     low, high = proportion_confint(successes, n, alpha=alpha, method="wilson")
     return max(0.0, float(low)), min(1.0, float(high))
+
+
+def mean_half_width(std, n, level: float = 0.95):
+    """Half the width of the t interval of a mean, ``t_level(n - 1) * std / sqrt(n)``,
+    for numbers or arrays of sample standard deviations ``std`` and counts ``n``;
+    NaN where ``n < 2``."""
+    from scipy.stats import t as t_dist
+
+    n = np.asarray(n, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        df = np.where(n > 1, n - 1, np.nan)
+        return t_dist.ppf(0.5 + level / 2, df) * np.asarray(std, dtype=float) / np.sqrt(n)
 
 
 def success_rate(values: pd.Series, threshold: float = 0.0) -> dict[str, float]:
