@@ -254,6 +254,37 @@ def test_member_policies_are_single_run_modules_with_the_trained_weights():
     assert set(policies) == {"teacher", "student"}
 
 
+def test_member_models_and_batches_are_the_members_own():
+    """What the chapters read of a batch's member: its dynamics models as single
+    models that predict as the stacked member does (GEMM against baddbmm:
+    rounding), with its replay, and its latest batches; nll is the stacked
+    distribution's."""
+    loop = BatchLoop([small("cartpole-xlimit", seed=s) for s in (0, 1)])
+    loop.epoch()
+    assert len(loop.last_batches) == len(loop.last_student_batches) == 2
+    batch = loop.last_batches[1]
+    obs, act, next_obs = (batch.flat(k) for k in ("obs", "env_act", "next_obs"))
+    models = loop.member_models(1)
+    assert set(models) == {"teacher", "student"}
+    three = [t.expand(3, *t.shape) for t in (obs, act, next_obs)]  # members 0, 1, ballast
+    for name, model in models.items():
+        stacked = getattr(loop, f"{name}_model")
+        with torch.no_grad():
+            single, together = model(obs, act), stacked(three[0], three[1])
+            nll = stacked.nll(*three)
+        torch.testing.assert_close(single.mean, together.mean[1], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(single.stddev, together.stddev[1], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(nll, -together.log_prob(three[2]), rtol=0, atol=0)
+        assert model.replay_size == stacked.replay.size
+        torch.testing.assert_close(model.replay.inputs, stacked.replay.inputs[1], rtol=0, atol=0)
+    # A snapshot: training it leaves the batch's model alone.
+    before = [p.clone() for p in loop.teacher_model.parameters()]
+    models["teacher"].fit(obs, act, next_obs)
+    for p, q in zip(before, loop.teacher_model.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert BatchLoop([small("cartpole-xlimit", method="trpo")]).member_models(0) == {}
+
+
 def test_tanh_is_tanh():
     x = torch.linspace(-20, 20, 10001)
     torch.testing.assert_close(tanh(x), torch.tanh(x), atol=3e-7, rtol=0)
