@@ -4,7 +4,7 @@ For each task, every case runs in its own child process (one torch thread,
 one BLAS thread) so that its peak resident memory is its own: a run on the
 single-run loop that ``teaching.run`` trained before the one engine
 (``TeachingLoop``, taken from the last commit that has it,
-:data:`surprise_lib.restore.LAST_SINGLE_LOOP`, in a temporary git worktree),
+:data:`surprise_lib.experiments.restore.LAST_SINGLE_LOOP`, in a temporary git worktree),
 the engine alone without its ballast member (an
 interactive ``run(cfg, ballast=False)``), then batches of 1, 4, 16 and 32
 members of the engine with its ballast (a batch of one is ``run(cfg)`` as the
@@ -31,7 +31,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from surprise_lib.restore import LAST_SINGLE_LOOP
+from surprise_lib.experiments.restore import LAST_SINGLE_LOOP
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -43,8 +43,7 @@ EXPERIMENTS = {
 CHILD = r"""
 import json, resource, sys, time, torch
 torch.set_num_threads(1)
-from surprise_lib.batching import BatchLoop
-from surprise_lib.teaching import TeachingConfig
+from surprise_lib.teaching import TeachingConfig  # the same name in the older code
 experiment = sys.argv[1]
 members, warmup, epochs = (int(a) for a in sys.argv[2:5])
 def config(seed):
@@ -53,10 +52,10 @@ def config(seed):
 if members == 0:
     from surprise_lib.teaching import TeachingLoop  # the older code's single-run loop
     loop = TeachingLoop(config(0))
-elif members < 0:
-    loop = BatchLoop([config(0)], ballast=False)
 else:
-    loop = BatchLoop([config(s) for s in range(members)])
+    from surprise_lib.teaching import BatchLoop
+    batch = [config(0)] if members < 0 else [config(s) for s in range(members)]
+    loop = BatchLoop(batch, ballast=members > 0)
 for _ in range(warmup):
     loop.epoch()
 start = time.perf_counter()

@@ -23,8 +23,8 @@ import time
 
 import torch
 
-from surprise_lib import surprise
-from surprise_lib.dynamics import GaussianDynamics
+from surprise_lib.learning import surprise
+from surprise_lib.learning.dynamics import GaussianDynamics
 
 # name, obs_dim, act_dim, discrete, hidden width, transitions per epoch
 SIZES = [

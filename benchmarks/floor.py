@@ -36,11 +36,11 @@ from contextlib import contextmanager
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from surprise_lib import batching
-from surprise_lib.batching import BatchLoop
-from surprise_lib.stacked_dynamics import StackedDynamics
-from surprise_lib.stacked_rollout import StackedSampler
-from surprise_lib.teaching import TeachingConfig
+from surprise_lib.engine import loop as engine_loop
+from surprise_lib.engine.loop import BatchLoop
+from surprise_lib.engine.sampler import StackedSampler
+from surprise_lib.engine.teaching import TeachingConfig
+from surprise_lib.learning.stacked_dynamics import StackedDynamics
 
 EXPERIMENTS = {
     "mountaincar": "mountaincar-power",
@@ -51,10 +51,10 @@ MEMBERS = {"mountaincar": 16, "cartpole": 16, "halfcheetah": 4}
 PRODUCTS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
 # The epoch's phases: functions the loop calls, by the module attribute it calls.
 PHASES = {
-    "TRPO": (batching, "trpo_steps"),
-    "value fit": (batching, "fit_values"),
-    "cloning": (batching, "clone_students"),
-    "shaped reward": (batching, "shaped_reward"),
+    "TRPO": (engine_loop, "trpo_steps"),
+    "value fit": (engine_loop, "fit_values"),
+    "cloning": (engine_loop, "clone_students"),
+    "shaped reward": (engine_loop, "shaped_reward"),
     "rollouts": (StackedSampler, "collect"),
     "dynamics fits": (StackedDynamics, "fit"),
 }

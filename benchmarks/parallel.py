@@ -3,7 +3,7 @@
 For each task it times one run of the full Teacher-Student loop alone, then
 two identical runs at once in two processes started the way the runner's
 process pool starts its workers (spawned, one torch and one BLAS thread each,
-:func:`surprise_lib.backends.process_pool`), then the same two with torch
+:func:`surprise_lib.experiments.backends.process_pool`), then the same two with torch
 left at its default thread count, which is what the pinning prevents. It
 prints each run's wall time per epoch and the slow-down of a run that shares
 the machine:
@@ -24,14 +24,14 @@ import subprocess
 import sys
 import time
 
-from surprise_lib.backends import THREAD_VARIABLES
+from surprise_lib.experiments.backends import THREAD_VARIABLES
 
 TASKS = {"mountaincar": "mountaincar-power", "cartpole": "cartpole-xlimit",
          "halfcheetah": "halfcheetah-headangle"}  # fmt: skip
 
 CHILD = """
 import sys, time, torch
-from surprise_lib.teaching import BatchLoop, TeachingConfig
+from surprise_lib.engine.teaching import BatchLoop, TeachingConfig
 cfg = TeachingConfig(experiment=sys.argv[1], method="ours", epochs=int(sys.argv[2]))
 if sys.argv[3] == "pinned":
     torch.set_num_threads(1)

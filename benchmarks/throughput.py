@@ -40,10 +40,10 @@ import numpy as np
 import torch
 
 import surprise_lib  # noqa: F401
-from surprise_lib import rollout
+from surprise_lib.engine import rollout
+from surprise_lib.engine.sampler import StackedSampler
+from surprise_lib.engine.teaching import TeachingConfig, run
 from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
-from surprise_lib.stacked_rollout import StackedSampler
-from surprise_lib.teaching import TeachingConfig, run
 
 TASKS = {"mountaincar": MOUNTAINCAR, "cartpole": CARTPOLE, "halfcheetah": HALFCHEETAH}
 
@@ -90,7 +90,7 @@ def sb3_trpo(task: str):
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from surprise_lib.reference import sb3_trpo as configured
+    from surprise_lib.chapters.reference import sb3_trpo as configured
 
     cfg = TeachingConfig(experiment=task, method="trpo")
     n_envs = 8

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import torch
 
-from surprise_lib import results
-from surprise_lib.batching import BatchLoop
-from surprise_lib.config import TeachingConfig
-from surprise_lib.dynamics import AUTHORS_MODEL, BOOK_MODEL
+from surprise_lib.engine.config import TeachingConfig
+from surprise_lib.engine.loop import BatchLoop
+from surprise_lib.experiments import results
+from surprise_lib.learning.dynamics import AUTHORS_MODEL, BOOK_MODEL
 
 HERE = Path(__file__).resolve().parent
 EPOCHS = 25  # the chapter's

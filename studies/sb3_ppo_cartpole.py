@@ -4,7 +4,7 @@ Chapter 8 finds that our PPO baseline earns reward on the identical cart-pole
 swing-up on 8 of 10 seeds, where the paper's PPO fails. A bug that made our
 PPO stronger than a standard one would explain that. This study trains
 ``stable_baselines3.PPO``, set up with our networks and PPO settings
-(:func:`surprise_lib.reference.sb3_ppo`), on the same task for the same 200
+(:func:`surprise_lib.chapters.reference.sb3_ppo`), on the same task for the same 200
 epochs of 1000 steps, and compares it with the committed ``cartpole`` PPO runs
 of ``surprise-lib sweep fig1``.
 
@@ -26,8 +26,9 @@ from pathlib import Path
 import pandas as pd
 import torch
 
-from surprise_lib import analysis, results
-from surprise_lib.reference import sb3_ppo_history
+from surprise_lib.analysis import verdicts as analysis
+from surprise_lib.chapters.reference import sb3_ppo_history
+from surprise_lib.experiments import results
 
 HERE = Path(__file__).resolve().parent
 EPOCHS = 200

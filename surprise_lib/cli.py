@@ -24,10 +24,11 @@ from typing import Annotated, Literal
 
 import tyro
 
-from surprise_lib import rerun, settings
-from surprise_lib.config import TeachingConfig
-from surprise_lib.runner import RunOptions
-from surprise_lib.status import SHOWN_STATUSES
+from surprise_lib.core import settings
+from surprise_lib.engine.config import TeachingConfig
+from surprise_lib.experiments import rerun
+from surprise_lib.experiments.runner import RunOptions
+from surprise_lib.experiments.status import SHOWN_STATUSES
 
 __all__ = ["main"]
 
@@ -79,7 +80,7 @@ class SweepCommand:
     """list the runs and their estimated core-hours, run nothing"""
     members: int = 1
     """train up to this many runs that differ only in seed and eta as one batch in one
-    process (surprise_lib.batching); 1: every run in a process of its own"""
+    process (surprise_lib.engine.loop); 1: every run in a process of its own"""
     options: Annotated[RunOptions, tyro.conf.arg(name="")] = RunOptions()
     progress: bool | None = None
     """show the overall progress bar; default: when the output is a terminal"""
@@ -144,8 +145,8 @@ def _short(value) -> str:
 
 
 def _run(cmd: RunCommand) -> int:
-    from surprise_lib.runner import execute
-    from surprise_lib.sweeps import RunSpec
+    from surprise_lib.experiments.runner import execute
+    from surprise_lib.experiments.sweeps import RunSpec
 
     config = cmd.config
     label = cmd.variant or _variant_label(config)
@@ -160,10 +161,10 @@ def _run(cmd: RunCommand) -> int:
 
 
 def _sweep(cmd: SweepCommand) -> int:
-    from surprise_lib.results import now
-    from surprise_lib.runner import run_all
-    from surprise_lib.sequential import stage_seeds
-    from surprise_lib.sweeps import load_sweep
+    from surprise_lib.experiments.results import now
+    from surprise_lib.experiments.runner import run_all
+    from surprise_lib.experiments.sequential import stage_seeds
+    from surprise_lib.experiments.sweeps import load_sweep
 
     sweep = load_sweep(cmd.sweep)
     seeds = cmd.seeds
@@ -206,7 +207,7 @@ def _sweep(cmd: SweepCommand) -> int:
         where = {"workers": workers, "backend": cmd.backend, "address": cmd.address}
         how = {**where, "options": cmd.options, "log": log, "progress": progress}
         if cmd.members > 1:
-            from surprise_lib.batch_runner import run_batches
+            from surprise_lib.experiments.batches import run_batches
 
             outcomes = run_batches(specs, cmd.out, members=cmd.members, **how)
         else:
@@ -221,7 +222,12 @@ def _sweep(cmd: SweepCommand) -> int:
 def _batched_hours(todo, out: Path, cpu: str, speeds, members: int) -> str:
     """The dry run's batched total: each kind's share measured from this CPU's
     finished batched runs where there are some, else the benchmark's table."""
-    from surprise_lib.costs import BATCH_SHARE, estimate_seconds, measured_batch_shares, speed_key
+    from surprise_lib.experiments.costs import (
+        BATCH_SHARE,
+        estimate_seconds,
+        measured_batch_shares,
+        speed_key,
+    )
 
     shares = measured_batch_shares(out, cpu=cpu)
     table = BATCH_SHARE[max(k for k in BATCH_SHARE if k <= members)]
@@ -241,9 +247,9 @@ def _dry_run(specs, out: Path, workers: int | None, members: int = 1) -> None:
     method, loops) under ``out`` on this machine's CPU model, marked ``*``, or
     else the library's table, measured on another machine.
     """
-    from surprise_lib.costs import estimate_seconds, measured_speeds, speed_key
-    from surprise_lib.results import environment_info
-    from surprise_lib.runner import finished
+    from surprise_lib.experiments.costs import estimate_seconds, measured_speeds, speed_key
+    from surprise_lib.experiments.results import environment_info
+    from surprise_lib.experiments.runner import finished
 
     cpu = environment_info()["cpu"]
     speeds = measured_speeds(out, cpu=cpu)
@@ -282,7 +288,7 @@ def _dry_run(specs, out: Path, workers: int | None, members: int = 1) -> None:
 def _status(cmd: StatusCommand) -> int:
     from fnmatch import fnmatchcase
 
-    from surprise_lib.status import status_table
+    from surprise_lib.experiments.status import status_table
 
     table = status_table(cmd.out)
     if table.empty:
@@ -306,7 +312,7 @@ def _status(cmd: StatusCommand) -> int:
 
 
 def _compact(cmd: CompactCommand) -> int:
-    from surprise_lib import results
+    from surprise_lib.experiments import results
 
     plain = {
         d: (d / results.HISTORY).stat().st_size
@@ -324,9 +330,10 @@ def _compact(cmd: CompactCommand) -> int:
 
 
 def _plan(cmd: PlanCommand) -> int:
-    from surprise_lib import report, results
-    from surprise_lib.sequential import standing
-    from surprise_lib.sweeps import load_sweep
+    from surprise_lib.analysis import report
+    from surprise_lib.experiments import results
+    from surprise_lib.experiments.sequential import standing
+    from surprise_lib.experiments.sweeps import load_sweep
 
     table = results.load(cmd.out) if cmd.out.is_dir() else None
     if table is None:

@@ -5,9 +5,9 @@ tensors, ``{name: tensor}``, with the names of the stacked module's
 parameters and the member's own slice of each (:func:`member_params`). Every
 update is written from its equation in plain torch, without stacking, so
 that ``tests/test_engine_reference.py`` can hold each member of the
-engine's updates (:mod:`surprise_lib.trpo`, :mod:`surprise_lib.ppo`,
-:mod:`surprise_lib.learning`, :mod:`surprise_lib.bc`,
-:mod:`surprise_lib.stacked_dynamics`) and of :mod:`surprise_lib.batching`
+engine's updates (:mod:`surprise_lib.learning.trpo`, :mod:`surprise_lib.learning.ppo`,
+:mod:`surprise_lib.learning.values`, :mod:`surprise_lib.learning.bc`,
+:mod:`surprise_lib.learning.stacked_dynamics`) and of :mod:`surprise_lib.engine.loop`
 to it one by one.
 
 Nothing here calls the library's updates; only its
@@ -22,7 +22,7 @@ Differences from the engine that change rounding only:
   which is the same matrix at the old policy, where the KL's gradient in the
   distribution's parameters vanishes;
 - Adam here is Kingma and Ba's update written out; the engine steps with
-  torch's fused kernel (:class:`~surprise_lib.stacked.MemberAdam`)
+  torch's fused kernel (:class:`~surprise_lib.learning.stacked.MemberAdam`)
   or, for the dynamics models, torch's default Adam;
 - the engine accumulates the losses it returns in float32 whatever the
   parameters' precision.

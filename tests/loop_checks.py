@@ -7,8 +7,8 @@ import io
 import pandas as pd
 import torch
 
-from surprise_lib.batching import BatchLoop
-from surprise_lib.teaching import TeachingConfig
+from surprise_lib.engine.loop import BatchLoop
+from surprise_lib.engine.teaching import TeachingConfig
 
 
 def assert_resumes_exactly(cfg: TeachingConfig, split: int, ballast: bool = True) -> None:

@@ -10,10 +10,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from surprise_lib import analysis, stats
-from surprise_lib.runner import execute
-from surprise_lib.sweeps import RunSpec
-from surprise_lib.teaching import TeachingConfig
+from surprise_lib.analysis import verdicts as analysis
+from surprise_lib.core import stats
+from surprise_lib.engine.teaching import TeachingConfig
+from surprise_lib.experiments.runner import execute
+from surprise_lib.experiments.sweeps import RunSpec
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -183,7 +184,7 @@ def test_claims_judges_synthetic_arms():
     assert verdicts[("C2 Student gains", "cartpole-polemass")] == "contradicted"
     # An arm without runs is reported, with its count, and judged inconclusive.
     assert verdicts[("C4 heavier weight", "halfcheetah-headangle")] == "inconclusive"
-    from surprise_lib import report
+    from surprise_lib.analysis import report
 
     empty = report.verdict_table(analysis.claims("unused", claim="C4", table=table))
     assert empty.iloc[0]["a"] == report.MISSING and "nan" not in empty.to_string()
@@ -196,7 +197,7 @@ def test_claims_judges_synthetic_arms():
     # Welch interval, inside the margin, and narrower than the 1 - alpha one.
     assert -10 < row.tost_low < row.difference < row.tost_high < 10
     assert row.ci_low < row.tost_low and row.tost_high < row.ci_high
-    from surprise_lib import report
+    from surprise_lib.analysis import report
 
     shown = report.interval(row)
     assert shown.endswith("(TOST)") and f"{row.tost_low:+.1f}" in shown
@@ -259,7 +260,7 @@ def test_verdict_table_and_describe_show_the_claims_rows():
 def test_verdict_tables_split_the_columns_and_name_what_the_rows_share():
     """A chapter shows the claims' rows in two tables that together hold every
     column of :func:`verdict_table`; what all rows share moves to the title."""
-    from surprise_lib.report import VERDICT_PARTS
+    from surprise_lib.analysis.report import VERDICT_PARTS
 
     noise = np.random.default_rng(3).normal(0, 1, 6)
     table = pd.concat([
@@ -290,7 +291,7 @@ def test_claims_follow_a_plan_at_its_last_complete_stage() -> None:
     """A comparison a plan follows is judged on its last complete stage's seeds at
     that look's level: a difference a fixed 5 % test calls significant is not yet
     one at the first look of a five-look plan, and seeds past the stage are left out."""
-    from surprise_lib.sequential import Plan, PlanTest, level
+    from surprise_lib.experiments.sequential import Plan, PlanTest, level
 
     rng = np.random.default_rng(3)
     rows = []
@@ -314,7 +315,7 @@ def test_a_comparison_no_plan_test_follows_is_read_at_the_plans_stage_but_at_5_p
     """The Student row of a plan that tests only Teachers: its arms' seeds grow
     with the plan's stages, so it is read at the last complete stage (seeds
     past it are left out), at the fixed level, and marked as not registered."""
-    from surprise_lib.sequential import Plan, PlanTest
+    from surprise_lib.experiments.sequential import Plan, PlanTest
 
     rng = np.random.default_rng(4)
     rows = [
@@ -395,7 +396,7 @@ def test_titled_tables_carry_their_caption_and_plain_numbers() -> None:
 def test_claims_reads_a_folder_of_plans_and_names_a_bad_one(tmp_path: Path) -> None:
     """``plans`` may be the plans folder itself; anything that is not a plan is
     refused by name instead of failing deep inside."""
-    from surprise_lib.sweeps import load_plans
+    from surprise_lib.experiments.sweeps import load_plans
 
     plans_dir = Path(__file__).parents[1] / "plans"
     table = pd.concat([
@@ -424,7 +425,7 @@ def _rows(verdicts: list[tuple[str, str, str]]) -> pd.DataFrame:
 
 
 def test_summary_lines_say_what_each_claim_comes_to() -> None:
-    from surprise_lib import report
+    from surprise_lib.analysis import report
 
     rows = _rows([
         ("C1 baselines fail", "a > b", "reproduced"),
@@ -445,7 +446,7 @@ def test_summary_lines_say_what_each_claim_comes_to() -> None:
 
 
 def test_rule_readings_show_only_the_rows_a_rule_changes() -> None:
-    from surprise_lib import amendments
+    from surprise_lib.analysis import amendments
 
     base = {"claim": "C2 Student gains", "task": "cartpole-polemass", "who": "student",
             "arm_a": "ours", "arm_b": "surprise", "n_a": 70, "stage": "7 of 10",
@@ -463,8 +464,8 @@ def test_rule_readings_show_only_the_rows_a_rule_changes() -> None:
 
 
 def test_runs_at_counts_what_existed_at_a_moment() -> None:
-    from surprise_lib import amendments
-    from surprise_lib.sequential import Plan, PlanTest
+    from surprise_lib.analysis import amendments
+    from surprise_lib.experiments.sequential import Plan, PlanTest
 
     test = PlanTest("C2", "t", "student", "student_return", "ours", "surprise",
                     direction="greater", margin=5.0, primary=True)  # fmt: skip
@@ -485,7 +486,7 @@ def test_runs_at_counts_what_existed_at_a_moment() -> None:
 def test_a_plan_that_compares_with_others_runs_does_not_claim_them() -> None:
     """The authors'-baseline plans compare with the committed balancing runs
     but run only their baselines: the MountainCar plan's arms stay its own."""
-    from surprise_lib.sweeps import load_sweep
+    from surprise_lib.experiments.sweeps import load_sweep
 
     plan = load_sweep(str(REPO / "plans" / "authors-baselines-mountaincar.toml")).plan
     assert plan.run_arms() == {("trpo", "authors")}
@@ -494,7 +495,7 @@ def test_a_plan_that_compares_with_others_runs_does_not_claim_them() -> None:
 
 
 def test_baselines_reading_says_whether_the_authors_way_baselines_fail() -> None:
-    from surprise_lib import report
+    from surprise_lib.analysis import report
 
     def row(task, a, b, verdict, mean_b, n_b=20):
         return {"task": task, "arm_a": a, "arm_b": b, "verdict": verdict, "mean_b": mean_b,

@@ -13,14 +13,14 @@ import pandas as pd
 import pytest
 import torch
 
-from surprise_lib import results
-from surprise_lib.batch_runner import group
-from surprise_lib.batching import run_batch
 from surprise_lib.cli import main
-from surprise_lib.executor import CHECKPOINT as BATCH_CHECKPOINT
-from surprise_lib.results import ResultsError
-from surprise_lib.sweeps import RunSpec, Sweep, load_sweep
-from surprise_lib.teaching import TeachingConfig
+from surprise_lib.engine.loop import run_batch
+from surprise_lib.engine.teaching import TeachingConfig
+from surprise_lib.experiments import results
+from surprise_lib.experiments.batches import group
+from surprise_lib.experiments.executor import CHECKPOINT as BATCH_CHECKPOINT
+from surprise_lib.experiments.results import ResultsError
+from surprise_lib.experiments.sweeps import RunSpec, Sweep, load_sweep
 
 torch.set_num_threads(1)
 SWEEP = (
@@ -142,7 +142,7 @@ def test_a_folder_of_the_retired_fast_path_loads_but_is_never_resumed(tmp_path) 
     the batched runner trains into its folder: it is a closed code version."""
     import json
 
-    from surprise_lib.batch_runner import run_batches
+    from surprise_lib.experiments.batches import run_batches
 
     sweep = Sweep("f", ("mountaincar",), ("trpo",), seeds=(0, 1),
                   base={"epochs": 1, "batch_size": 200, "num_envs": 2})  # fmt: skip

@@ -8,13 +8,13 @@ import pandas as pd
 import pytest
 import torch
 
-from surprise_lib.batch_members import MAY_DIFFER
-from surprise_lib.batching import BatchLoop, check_batchable, run_batch
-from surprise_lib.policies import CategoricalPolicy, GaussianPolicy
-from surprise_lib.settings import nest
-from surprise_lib.stacked import MemberAdam, StackedPolicy, flat_grad, tanh
-from surprise_lib.teaching import COLUMNS, TeachingConfig, run
-from surprise_lib.trpo import conjugate_gradients, fisher_product
+from surprise_lib.core.settings import nest
+from surprise_lib.engine.loop import BatchLoop, check_batchable, run_batch
+from surprise_lib.engine.members import MAY_DIFFER
+from surprise_lib.engine.teaching import COLUMNS, TeachingConfig, run
+from surprise_lib.learning.policies import CategoricalPolicy, GaussianPolicy
+from surprise_lib.learning.stacked import MemberAdam, StackedPolicy, flat_grad, tanh
+from surprise_lib.learning.trpo import conjugate_gradients, fisher_product
 
 SMALL = {"epochs": 3, "batch_size": 200, "num_envs": 2}
 

@@ -22,7 +22,7 @@ from page_fit import FIGURES_JS, MATH_DONE_JS, OPEN_ALL_JS, OVERFLOW_JS
 from PIL import Image
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
-from surprise_lib import figure_text
+from surprise_lib.chapters import figure_text
 
 pytestmark = pytest.mark.browser
 

@@ -1,5 +1,5 @@
 """The simplified TRPO pieces that chapter 4 writes out by hand agree with the
-engine's `surprise_lib.trpo` (for a stack of one policy).
+engine's `surprise_lib.learning.trpo` (for a stack of one policy).
 
 Chapter 4 tags the cells holding ``gae_by_hand``, ``make_fisher_vector``,
 ``cg_by_hand`` and ``trpo_step_by_hand`` with ``simplified``; this test runs
@@ -20,10 +20,11 @@ from torch.distributions import kl_divergence
 from torch.func import functional_call
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from surprise_lib import learning, trpo
-from surprise_lib.policies import CategoricalPolicy, GaussianPolicy
-from surprise_lib.stacked import StackedPolicy
-from surprise_lib.trpo import TRPOSettings
+from surprise_lib.learning import trpo
+from surprise_lib.learning.policies import CategoricalPolicy, GaussianPolicy
+from surprise_lib.learning.stacked import StackedPolicy
+from surprise_lib.learning.trpo import TRPOSettings
+from surprise_lib.learning.values import centre, gae
 
 torch.set_num_threads(1)
 
@@ -58,7 +59,7 @@ def batch_for(policy: torch.nn.Module, n: int = 300) -> tuple[torch.Tensor, ...]
     obs = torch.randn(n, policy.obs_dim, generator=g, dtype=torch.float64)
     with torch.no_grad():
         act = policy(obs).sample()
-    adv = learning.centre(torch.randn(n, generator=g, dtype=torch.float64))
+    adv = centre(torch.randn(n, generator=g, dtype=torch.float64))
     return obs, act, adv
 
 
@@ -72,9 +73,7 @@ def test_gae_by_hand_matches_library(chapter4, gamma, lam):
     next_values = torch.randn(t, n, generator=g, dtype=torch.float64)
     terminated = torch.rand(t, n, generator=g) < 0.05
     done = terminated | (torch.rand(t, n, generator=g) < 0.05)
-    expected, _ = learning.gae(
-        rewards, values, next_values, terminated, done, gamma=gamma, gae_lambda=lam
-    )
+    expected, _ = gae(rewards, values, next_values, terminated, done, gamma=gamma, gae_lambda=lam)
     by_hand = torch.stack(
         [
             chapter4["gae_by_hand"](

@@ -2,7 +2,7 @@
 
 Each chapter tags the cells holding them with ``simplified``; this test runs
 exactly those cells and compares what they define with `surprise_lib`:
-chapter 6's imitation loss and cloning loop with `surprise_lib.bc`'s, chapter
+chapter 6's imitation loss and cloning loop with `surprise_lib.learning.bc`'s, chapter
 7's epoch with the engine's `BatchLoop.epoch`.
 """
 
@@ -15,10 +15,10 @@ import pytest
 import torch
 from notebook_cells import simplified
 
-from surprise_lib.bc import CloneSettings, clone_students, imitation_loss
-from surprise_lib.policies import GaussianPolicy
-from surprise_lib.stacked import MemberAdam, StackedPolicy
-from surprise_lib.teaching import BatchLoop, TeachingConfig
+from surprise_lib.engine.teaching import BatchLoop, TeachingConfig
+from surprise_lib.learning.bc import CloneSettings, clone_students, imitation_loss
+from surprise_lib.learning.policies import GaussianPolicy
+from surprise_lib.learning.stacked import MemberAdam, StackedPolicy
 
 torch.set_num_threads(1)
 

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from surprise_lib.chapters import demonstrations as d
-from surprise_lib.stats import Comparison
+from surprise_lib.core.stats import Comparison
 
 
 def comparison(difference: float, p: float, n_a: int = 10, n_b: int = 10, mean_b: float = 0.9):

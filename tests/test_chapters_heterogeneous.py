@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from surprise_lib.chapters import heterogeneous as h
-from surprise_lib.stats import Comparison
+from surprise_lib.core.stats import Comparison
 
 NAMES = {"cartpole-xlimit": "short track", "cartpole-polemass": "heavy pole"}
 GAINS = "C2 Student gains"

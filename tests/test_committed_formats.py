@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from surprise_lib import results
+from surprise_lib.experiments import results
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 

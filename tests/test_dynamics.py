@@ -1,4 +1,4 @@
-"""Tests of `surprise_lib.dynamics`: the Gaussian NLL against its closed form,
+"""Tests of `surprise_lib.learning.dynamics`: the Gaussian NLL against its closed form,
 recovery of a known linear-Gaussian system, bounded variances, the replay,
 bad-input errors, saving/loading and determinism."""
 
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from surprise_lib.dynamics import (
+from surprise_lib.learning.dynamics import (
     AUTHORS_MODEL,
     BOOK_MODEL,
     DynamicsSettings,
@@ -477,7 +477,7 @@ def test_authors_model_nll_and_kl_by_hand():
         nll = 0.5 * ((next_obs - m_t) ** 2 / var_t + lv_t + math.log(2 * math.pi)).sum(-1)
         kl = 0.5 * (var_t / var_s + (m_s - m_t) ** 2 / var_s - 1 + lv_s - lv_t).sum(-1)
         torch.testing.assert_close(teacher.nll(obs, act, next_obs), nll, rtol=1e-5, atol=1e-5)
-        from surprise_lib.surprise import student_surprise
+        from surprise_lib.learning.surprise import student_surprise
 
         torch.testing.assert_close(
             student_surprise(teacher, student, obs, act), kl, rtol=1e-5, atol=1e-5

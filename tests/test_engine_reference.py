@@ -2,8 +2,8 @@
 
 Each test builds three members that differ (their own seeds, weights,
 log-stds and data), runs one update of the engine,
-:mod:`surprise_lib.stacked_dynamics`, :mod:`surprise_lib.stacked_rollout` or
-:meth:`surprise_lib.batching.BatchLoop._shaped_reward` on all of them at
+:mod:`surprise_lib.learning.stacked_dynamics`, :mod:`surprise_lib.engine.sampler` or
+:meth:`surprise_lib.engine.loop.BatchLoop._shaped_reward` on all of them at
 once, and then checks each member alone against the per-member reference of
 ``tests/engine_reference.py`` given the same inputs and the same generator
 states.
@@ -27,22 +27,27 @@ import torch
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
-from surprise_lib import trpo
-from surprise_lib.batching import BatchLoop
-from surprise_lib.bc import clone_students
-from surprise_lib.config import TeachingConfig
-from surprise_lib.dynamics import AUTHORS_CODE_FIT, AUTHORS_MODEL, BOOK_MODEL, GaussianDynamics
+from surprise_lib.engine.config import TeachingConfig
+from surprise_lib.engine.loop import BatchLoop
+from surprise_lib.engine.sampler import StackedSampler
 from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
-from surprise_lib.learning import centre, fit_values
-from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
-from surprise_lib.ppo import ppo_steps
-from surprise_lib.stacked import MemberAdam, StackedPolicy, StackedValue
-from surprise_lib.stacked_dynamics import StackedDynamics
-from surprise_lib.stacked_rollout import StackedSampler
-from surprise_lib.surprise import shaped_reward
-from surprise_lib.trpo import trpo_steps
+from surprise_lib.learning import trpo
+from surprise_lib.learning.bc import clone_students
+from surprise_lib.learning.dynamics import (
+    AUTHORS_CODE_FIT,
+    AUTHORS_MODEL,
+    BOOK_MODEL,
+    GaussianDynamics,
+)
+from surprise_lib.learning.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
+from surprise_lib.learning.ppo import ppo_steps
+from surprise_lib.learning.stacked import MemberAdam, StackedPolicy, StackedValue
+from surprise_lib.learning.stacked_dynamics import StackedDynamics
+from surprise_lib.learning.surprise import shaped_reward
+from surprise_lib.learning.trpo import trpo_steps
+from surprise_lib.learning.values import centre, fit_values
 
-M = 3  # members per test; the engine never sees a batch of one (see surprise_lib.stacked)
+M = 3  # members per test; the engine never sees a batch of one (see surprise_lib.learning.stacked)
 N = 256  # rows per member: a quarter of the classic-control tasks' batch of 1000
 #: The library's settings of a run; the tests take their learners' settings from it.
 SETTINGS = TeachingConfig(experiment="mountaincar")
@@ -407,7 +412,7 @@ def transitions(obs_dim: int, discrete: bool, n: int, seed: int):
 # 4e-6); the fits' losses are forward passes, rel. 1e-5 (3e-7); the weights' change
 # after 20 (AUTHORS_CODE_FIT: 60) float32 Adam steps, 5e-4 of its largest entry (3e-5),
 # for the reasons of ADAM_CASES. float64 is not possible here: the model converts
-# every transition to float32 (surprise_lib.transitions).
+# every transition to float32 (surprise_lib.learning.transitions).
 @pytest.mark.parametrize(
     ("settings", "discrete"),
     [(AUTHORS_MODEL, False), (BOOK_MODEL, True), (AUTHORS_CODE_FIT, False)],

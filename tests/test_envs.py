@@ -14,6 +14,7 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
 import surprise_lib  # noqa: F401  (registers the environments)
+from surprise_lib.engine.rollout import make_vec_env
 from surprise_lib.envs import (
     CARTPOLE,
     HALFCHEETAH,
@@ -26,7 +27,6 @@ from surprise_lib.envs import (
     vector_state,
 )
 from surprise_lib.envs.cartpole_swingup import cartpole_step
-from surprise_lib.rollout import make_vec_env
 
 ALL_IDS = [MOUNTAINCAR, CARTPOLE, HALFCHEETAH]
 

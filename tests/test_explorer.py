@@ -18,11 +18,11 @@ import torch
 from ipywidgets.widgets.widget_link import Link
 from PIL import Image
 
-from surprise_lib import eta_grid, explorer
-from surprise_lib.analysis import per_seed
-from surprise_lib.runner import execute
-from surprise_lib.sweeps import Sweep, Variant, eta_grid_values
-from surprise_lib.teaching import TeachingConfig, run_batch
+from surprise_lib.analysis.verdicts import per_seed
+from surprise_lib.chapters import eta_grid, explorer
+from surprise_lib.engine.teaching import TeachingConfig, run_batch
+from surprise_lib.experiments.runner import execute
+from surprise_lib.experiments.sweeps import Sweep, Variant, eta_grid_values
 
 torch.set_num_threads(1)
 EXPERIMENT = "mountaincar-power"
@@ -143,7 +143,7 @@ def test_cells_that_differ_from_the_papers_are_those_welch_sets_apart() -> None:
 
 
 def test_the_engine_grid_keeps_folders_of_its_own(tmp_path: Path) -> None:
-    from surprise_lib.sweeps import SWEEPS
+    from surprise_lib.experiments.sweeps import SWEEPS
 
     old, new = SWEEPS["eta-grid"], SWEEPS["eta-grid-engine"]
     assert not old.paths() & new.paths()

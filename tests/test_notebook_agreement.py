@@ -15,8 +15,8 @@ import pytest
 import torch
 from notebook_cells import simplified
 
-from surprise_lib import surprise
-from surprise_lib.dynamics import (
+from surprise_lib.learning import surprise
+from surprise_lib.learning.dynamics import (
     BOOK_MODEL,
     DynamicsSettings,
     GaussianDynamics,

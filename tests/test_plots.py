@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 from matplotlib.colors import LogNorm, to_hex
 
-from surprise_lib import bands, plots
+from surprise_lib.chapters import bands, plots
 
 
 @pytest.fixture(autouse=True)
@@ -115,7 +115,7 @@ def test_bands_stay_inside_the_returns_range():
 
 
 def test_wilson_band_counts_the_seeds_that_succeed():
-    from surprise_lib.analysis import wilson_interval
+    from surprise_lib.analysis.verdicts import wilson_interval
 
     runs = pd.DataFrame(
         {
@@ -131,7 +131,7 @@ def test_wilson_band_counts_the_seeds_that_succeed():
 
 
 def test_one_name_and_one_distinct_colour_per_method():
-    from surprise_lib.config import METHODS
+    from surprise_lib.engine.config import METHODS
 
     assert set(plots.METHOD_NAMES) == set(plots.METHOD_COLOURS) == set(METHODS)
     assert len(set(plots.METHOD_COLOURS.values())) == len(METHODS)
@@ -220,7 +220,7 @@ def test_figures_carry_their_title_and_description() -> None:
     import matplotlib.pyplot as plt
     from PIL import Image
 
-    from surprise_lib import figure_text
+    from surprise_lib.chapters import figure_text
 
     fig, (left, right) = plt.subplots(1, 2)
     left.plot([0, 1], [0, 1], label="Teacher")
@@ -248,7 +248,7 @@ def test_a_caption_says_what_to_see_and_is_not_drawn() -> None:
 
     from PIL import Image
 
-    from surprise_lib import figure_text
+    from surprise_lib.chapters import figure_text
 
     fig, (left, right) = plt.subplots(1, 2)
     left.plot([0, 1], [0, 1], label="Teacher")
@@ -268,7 +268,7 @@ def test_a_caption_says_what_to_see_and_is_not_drawn() -> None:
 
 
 def test_how_large_a_figures_smallest_text_appears() -> None:
-    from surprise_lib import figure_text
+    from surprise_lib.chapters import figure_text
 
     plots.style()  # figures at the book's 90 dpi
 
@@ -311,8 +311,8 @@ def test_the_eta_grids_figures_are_legible_in_the_sliders() -> None:
 
     from PIL import Image
 
-    from surprise_lib import eta_grid, figure_text
-    from surprise_lib.sweeps import eta_grid_values
+    from surprise_lib.chapters import eta_grid, figure_text
+    from surprise_lib.experiments.sweeps import eta_grid_values
 
     experiment = "mountaincar-power"
     etas_t, etas_s = eta_grid_values(experiment)

@@ -12,10 +12,11 @@ import pytest
 import torch
 from PIL import Image
 
-from surprise_lib import animation, render, restore
-from surprise_lib.runner import execute
-from surprise_lib.sweeps import RunSpec
-from surprise_lib.teaching import TeachingConfig
+from surprise_lib.chapters import animation, render
+from surprise_lib.engine.teaching import TeachingConfig
+from surprise_lib.experiments import restore
+from surprise_lib.experiments.runner import execute
+from surprise_lib.experiments.sweeps import RunSpec
 
 torch.set_num_threads(1)
 
@@ -31,7 +32,7 @@ def push_right(policy) -> None:
 @pytest.fixture
 def cartpole_run(tmp_path: Path) -> Path:
     """A run folder of the short-track pair whose two policies always push right."""
-    from surprise_lib.policies import make_policy
+    from surprise_lib.learning.policies import make_policy
 
     cfg = TeachingConfig(experiment="cartpole-xlimit", method="ours", seed=0)
     (tmp_path / "config.json").write_text(cfg.to_json(), encoding="utf8")
@@ -75,7 +76,7 @@ def test_side_by_side_samples_the_actions_when_asked(tmp_path: Path):
     actions differ from its most likely ones, and the same seed draws them again."""
     import gymnasium as gym
 
-    from surprise_lib.policies import make_policy
+    from surprise_lib.learning.policies import make_policy
 
     cfg = TeachingConfig(experiment="cartpole-xlimit", method="ours", seed=0)
     (tmp_path / "config.json").write_text(cfg.to_json(), encoding="utf8")
@@ -118,7 +119,7 @@ def test_gif_and_bad_arguments():
 
 
 def test_deterministic_actions_are_the_mean_and_the_most_likely(cartpole_run):
-    from surprise_lib.policies import GaussianPolicy
+    from surprise_lib.learning.policies import GaussianPolicy
 
     policy, _ = render.load_policy(cartpole_run, "student")
     assert render._deterministic(policy)(np.zeros(5, np.float32)) == 1
@@ -163,7 +164,7 @@ def test_restore_writes_the_policies_the_run_ended_with(tmp_path):
 
 
 def test_restore_refuses_a_history_that_differs(tmp_path):
-    from surprise_lib import results
+    from surprise_lib.experiments import results
 
     cfg = TeachingConfig(
         experiment="mountaincar-power", method="surprise", seed=1, epochs=2, batch_size=200
@@ -212,8 +213,9 @@ def test_saved_runs_lists_folders_with_both_final_policies(tmp_path):
 
 def test_sampled_rollout_draws_what_analysis_replay_draws(cartpole_run):
     """deterministic=False: the same actions as a replay of the same snapshot and seed."""
-    from surprise_lib import analysis, results
-    from surprise_lib.policies import make_policy
+    from surprise_lib.analysis import verdicts as analysis
+    from surprise_lib.experiments import results
+    from surprise_lib.learning.policies import make_policy
 
     cfg = results.read_config(cartpole_run)
     import gymnasium as gym
@@ -302,7 +304,7 @@ def test_a_panel_names_the_knobs_as_the_environment_holds_them():
 def test_restore_sends_a_run_of_the_single_run_loop_to_that_loop_s_code(tmp_path):
     """A run of the retired single-run loop (its manifest names no engine) is not
     retrained here: the error names the commit that has that loop and the commands."""
-    from surprise_lib import results
+    from surprise_lib.experiments import results
 
     cfg = TeachingConfig(
         experiment="cartpole-xlimit", method="trpo", seed=0, epochs=1, batch_size=200

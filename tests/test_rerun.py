@@ -15,12 +15,12 @@ import pandas as pd
 import pytest
 import torch
 
-from surprise_lib import rerun, results
-from surprise_lib.batch_runner import BatchJob, execute_batch
 from surprise_lib.cli import main
-from surprise_lib.runner import execute
-from surprise_lib.sweeps import RunSpec
-from surprise_lib.teaching import TeachingConfig
+from surprise_lib.engine.teaching import TeachingConfig
+from surprise_lib.experiments import rerun, results
+from surprise_lib.experiments.batches import BatchJob, execute_batch
+from surprise_lib.experiments.runner import execute
+from surprise_lib.experiments.sweeps import RunSpec
 
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parents[1]

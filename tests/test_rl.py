@@ -13,13 +13,13 @@ from torch.distributions import kl_divergence
 from torch.nn.utils import parameters_to_vector
 
 import surprise_lib  # noqa: F401
-from surprise_lib.bc import CloneSettings, clone_students, imitation_loss
-from surprise_lib.learning import gae
-from surprise_lib.policies import CategoricalPolicy, GaussianPolicy, make_policy
-from surprise_lib.rollout import action_sampler, make_vec_env, numpy_mlp
-from surprise_lib.stacked import MemberAdam, StackedPolicy
-from surprise_lib.stacked_rollout import StackedSampler
-from surprise_lib.trpo import TRPOSettings, conjugate_gradients, fisher_product, trpo_steps
+from surprise_lib.engine.rollout import action_sampler, make_vec_env, numpy_mlp
+from surprise_lib.engine.sampler import StackedSampler
+from surprise_lib.learning.bc import CloneSettings, clone_students, imitation_loss
+from surprise_lib.learning.policies import CategoricalPolicy, GaussianPolicy, make_policy
+from surprise_lib.learning.stacked import MemberAdam, StackedPolicy
+from surprise_lib.learning.trpo import TRPOSettings, conjugate_gradients, fisher_product, trpo_steps
+from surprise_lib.learning.values import gae
 
 torch.set_num_threads(1)
 

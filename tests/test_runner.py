@@ -20,23 +20,24 @@ import pandas as pd
 import pytest
 import torch
 
-from surprise_lib import lifetime, results, runner
-from surprise_lib.batching import BatchLoop
 from surprise_lib.cli import ShownStatus, main
-from surprise_lib.config import METHODS, PAPER_SETTINGS
-from surprise_lib.costs import (
+from surprise_lib.core.settings import nest
+from surprise_lib.engine.config import METHODS, PAPER_SETTINGS
+from surprise_lib.engine.loop import BatchLoop
+from surprise_lib.engine.teaching import TeachingConfig, run
+from surprise_lib.envs import EXPERIMENTS
+from surprise_lib.experiments import lifetime, results, runner
+from surprise_lib.experiments.costs import (
     MEASURED_STEPS_PER_SECOND,
     REFERENCE_CPU,
     estimate_seconds,
     measured_speeds,
     speed_key,
 )
-from surprise_lib.envs import EXPERIMENTS
-from surprise_lib.results import ResultsError, write_atomic
-from surprise_lib.runner import RunOptions, execute, run_all
-from surprise_lib.settings import nest
-from surprise_lib.status import SHOWN_STATUSES, status_table
-from surprise_lib.sweeps import (
+from surprise_lib.experiments.results import ResultsError, write_atomic
+from surprise_lib.experiments.runner import RunOptions, execute, run_all
+from surprise_lib.experiments.status import SHOWN_STATUSES, status_table
+from surprise_lib.experiments.sweeps import (
     ETA_GRID_EXPERIMENTS,
     SWEEPS,
     RunSpec,
@@ -45,7 +46,6 @@ from surprise_lib.sweeps import (
     load_sweep,
     sweep_from_dict,
 )
-from surprise_lib.teaching import TeachingConfig, run
 
 torch.set_num_threads(1)
 TINY = dict(epochs=4, batch_size=200)
@@ -220,9 +220,9 @@ def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> Non
 
 CLAIM_FROM_ANOTHER_PROCESS = """
 import sys
-from surprise_lib.runner import execute
-from surprise_lib.sweeps import RunSpec
-from surprise_lib.teaching import TeachingConfig
+from surprise_lib.experiments.runner import execute
+from surprise_lib.experiments.sweeps import RunSpec
+from surprise_lib.engine.teaching import TeachingConfig
 cfg = TeachingConfig(experiment="mountaincar-power", seed=0, epochs=4, batch_size=200)
 print(execute(RunSpec(cfg, "tiny"), sys.argv[1]).message)
 """
@@ -355,7 +355,7 @@ def test_checkpoint_of_another_config_is_refused(tmp_path: Path) -> None:
     stopped = RunSpec(TeachingConfig(**{**s.config.to_dict(), "eta0_student": 0.2}), "tiny")
     # Put another configuration's checkpoint in this run's folder.
     execute(RunSpec(stopped.config, "other"), tmp_path, RunOptions(checkpoint_every=1))
-    from surprise_lib.executor import CHECKPOINT, save_checkpoint
+    from surprise_lib.experiments.executor import CHECKPOINT, save_checkpoint
 
     run_dir.mkdir(parents=True)
     save_checkpoint(run_dir / CHECKPOINT, [stopped], BatchLoop([stopped.config]))
@@ -455,7 +455,7 @@ def _every_field(cls, prefix=""):
     import dataclasses
     import typing
 
-    from surprise_lib.settings import Settings
+    from surprise_lib.core.settings import Settings
 
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
@@ -471,7 +471,7 @@ def test_a_local_ray_starts_quietly_and_writes_nothing_to_home(tmp_path: Path) -
     it; the local Ray the backend starts has its token in the environment."""
     code = (
         "import ray\n"
-        "from surprise_lib.backends import init_local_ray\n"
+        "from surprise_lib.experiments.backends import init_local_ray\n"
         "init_local_ray(1)\n"
         "assert ray.get(ray.remote(lambda: 7).remote()) == 7\n"
         "ray.shutdown()\n"
@@ -656,7 +656,7 @@ def test_measured_speeds_come_from_finished_runs_on_one_cpu(tmp_path: Path, caps
     assert measured_speeds(out, cpu="no such cpu") == {} == measured_speeds(tmp_path / "none")
     # A run trained in a batch: its wall time is the batch's, not a run alone's.
     # It counts towards the batch share instead: its wall time over the batch's size.
-    from surprise_lib.costs import measured_batch_shares
+    from surprise_lib.experiments.costs import measured_batch_shares
 
     batched = spec(2, "cartpole", epochs=2, batch_size=100)
     assert execute(batched, out).status == "done"

@@ -13,10 +13,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from surprise_lib import backends, lifetime, results, runner
-from surprise_lib.batching import BatchLoop
-from surprise_lib.runner import RunOptions, run_all
-from surprise_lib.sweeps import Sweep, Variant
+from surprise_lib.engine.loop import BatchLoop
+from surprise_lib.experiments import backends, lifetime, results, runner
+from surprise_lib.experiments.runner import RunOptions, run_all
+from surprise_lib.experiments.sweeps import Sweep, Variant
 
 TINY = Sweep(
     "tiny",

@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 from scipy import stats as sp
 
-from surprise_lib import analysis, sensitivity
+from surprise_lib.analysis import sensitivity
+from surprise_lib.analysis import verdicts as analysis
 
 EPOCHS = 30
 OFFSETS = np.array([-6.0, -3.0, -1.0, 1.0, 3.0, 6.0])  # one per seed, constant over epochs

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from surprise_lib.cli import main
-from surprise_lib.sequential import (
+from surprise_lib.experiments.sequential import (
     Plan,
     PlanTest,
     boundaries,
@@ -21,7 +21,7 @@ from surprise_lib.sequential import (
     stage_seeds,
     standing,
 )
-from surprise_lib.sweeps import load_sweep
+from surprise_lib.experiments.sweeps import load_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -125,7 +125,7 @@ def test_a_plan_is_read_at_its_first_deciding_look() -> None:
     nothing: a difference that the first look shows, and that later seeds
     would wash out, stays decided at stage 1; without a crossing the plan is
     read at its last complete stage."""
-    from surprise_lib.sequential import stopping_stage
+    from surprise_lib.experiments.sequential import stopping_stage
 
     plan = _plan(direction="greater")
     first = list(50 + np.arange(5.0)) + [-50.0 + s for s in range(5)]
@@ -161,7 +161,7 @@ def test_plan_checks_its_fields() -> None:
 
 def test_plan_margins_are_the_claims_margins() -> None:
     """A plan and the claims table judge sameness with the same margin."""
-    from surprise_lib.analysis import CLAIMS
+    from surprise_lib.analysis.verdicts import CLAIMS
 
     for path in sorted((REPO / "plans").glob("*.toml")):
         plan = load_sweep(str(path)).plan
@@ -230,7 +230,7 @@ def test_the_rule_as_first_registered_and_as_amended() -> None:
     TOST runs at the one-sided level."""
     from dataclasses import replace
 
-    from surprise_lib.stats import decide
+    from surprise_lib.core.stats import decide
 
     # Two arms alike and tight: TOST passes, Welch does not cross.
     rng = np.random.default_rng(3)
@@ -260,7 +260,7 @@ def test_the_first_rule_plans_are_those_of_the_registration_commit() -> None:
     import subprocess
     import tomllib
 
-    from surprise_lib.sequential import FIRST_RULE_PLANS
+    from surprise_lib.experiments.sequential import FIRST_RULE_PLANS
 
     listed = subprocess.run(
         ["git", "-C", str(REPO), "show", "--name-only", "--format=", "5edce70", "--", "plans"],
@@ -281,7 +281,7 @@ def test_the_first_rule_plans_are_those_of_the_registration_commit() -> None:
 
 def test_last_look_reads_the_seeds_past_the_stopping_look() -> None:
     """A plan that stopped at stage 1 is still read at stage 2 by last_look."""
-    from surprise_lib.sequential import last_look
+    from surprise_lib.experiments.sequential import last_look
 
     plan = _plan(direction="greater")
     rng = np.random.default_rng(0)

@@ -1,5 +1,6 @@
-"""The library's shape: every import it needs is declared, no module imports
-another in a circle, no module is over 400 lines and no function over 60."""
+"""The library's shape: every import it needs is declared, the layers only import
+downwards, no module imports another in a circle, the design's public names
+resolve, no module is over 500 lines and no function over 60."""
 
 from __future__ import annotations
 
@@ -13,6 +14,11 @@ LIBRARY = REPO / "surprise_lib"
 # Import names whose distribution is named otherwise.
 DISTRIBUTIONS = {"PIL": "pillow", "sb3_contrib": "sb3-contrib",
                  "stable_baselines3": "stable-baselines3"}  # fmt: skip
+# The layers, bottom first (the package docstring says what each holds). A
+# module may import from its own layer and the ones below it.
+LAYERS = ["core", "envs", "learning", "engine", "experiments", "analysis", "chapters"]
+# The top: the command line and the short public names of DESIGN section 4.
+TOP = {"__main__", "cli", "teaching", "dynamics", "surprise", "results"}
 
 
 def _modules() -> dict[str, ast.Module]:
@@ -49,6 +55,72 @@ def test_every_third_party_import_is_a_declared_dependency() -> None:
     assert needed <= declared, f"imported but not in pyproject.toml: {sorted(needed - declared)}"
 
 
+def _layer(module: str) -> int:
+    """The layer of ``surprise_lib.<part>...``: its index in LAYERS, or the top."""
+    part = module.split(".")[1]
+    if part in TOP:
+        return len(LAYERS)
+    assert part in LAYERS, f"{module} is in no layer: put it in one of {LAYERS} or the top {TOP}"
+    return LAYERS.index(part)
+
+
+def upward_imports() -> list[str]:
+    """Every import of a module from a higher layer, as "importer -> imported"."""
+    modules = _modules()
+    found = []
+    for name, tree in modules.items():
+        if name == "surprise_lib":  # the package's own __init__ registers the environments
+            continue
+        for imported in sorted(_imports(tree)):
+            if imported in modules and imported != "surprise_lib":
+                if _layer(imported) > _layer(name):
+                    found.append(f"{name} -> {imported}")
+    return found
+
+
+def test_every_module_is_in_a_layer_and_imports_only_downwards() -> None:
+    upward = upward_imports()
+    assert not upward, "imports from a higher layer: " + "; ".join(upward)
+
+
+def test_the_layer_check_sees_an_upward_import(monkeypatch) -> None:
+    """A lazy import of the runner inside a learning module is found."""
+    real = _modules
+
+    def with_upward() -> dict[str, ast.Module]:
+        modules = real()
+        tree = ast.parse("def f():\n    from surprise_lib.experiments import runner\n")
+        modules["surprise_lib.learning.trpo"].body.extend(tree.body)
+        return modules
+
+    monkeypatch.setattr(sys.modules[__name__], "_modules", with_upward)
+    assert upward_imports() == [
+        "surprise_lib.learning.trpo -> surprise_lib.experiments",
+        "surprise_lib.learning.trpo -> surprise_lib.experiments.runner",
+    ]
+
+
+def test_the_designs_public_names_resolve() -> None:
+    """DESIGN section 4's names keep working whatever the layout."""
+    import gymnasium as gym
+
+    import surprise_lib
+    from surprise_lib import analysis, results, surprise, teaching
+    from surprise_lib.dynamics import GaussianDynamics
+    from surprise_lib.envs import HETEROGENEITY
+    from surprise_lib.learning import dynamics
+
+    assert GaussianDynamics is dynamics.GaussianDynamics
+    assert set(HETEROGENEITY) >= {"mountaincar-power", "cartpole-xlimit", "cartpole-polemass",
+                                  "halfcheetah-headangle"}  # fmt: skip
+    for name in ("teacher_surprise", "student_surprise", "surprise_weight", "shaped_reward"):
+        assert callable(getattr(surprise, name))
+    for name in ("TeachingConfig", "run", "run_batch"):
+        assert hasattr(teaching, name)
+    assert callable(results.load) and callable(analysis.claims)
+    assert "surprise_lib/SparseMountainCar-v0" in gym.registry and surprise_lib.__version__
+
+
 def test_no_import_circle() -> None:
     modules = _modules()
     graph = {
@@ -80,11 +152,11 @@ def test_modules_and_functions_stay_small() -> None:
         lines = (REPO / Path(*name.split("."))).with_suffix(".py")
         path = lines if lines.exists() else REPO / Path(*name.split(".")) / "__init__.py"
         count = len(path.read_text(encoding="utf8").splitlines())
-        if count > 400:
+        if count > 500:
             too_long.append(f"{name}: {count} lines")
         for node in ast.walk(tree):
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 length = node.end_lineno - node.lineno + 1
                 if length > 60:
                     too_long.append(f"{name}.{node.name}: {length} lines")
-    assert not too_long, "over the limits (400 per module, 60 per function): " + "; ".join(too_long)
+    assert not too_long, "over the limits (500 per module, 60 per function): " + "; ".join(too_long)

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from surprise_lib import studies
+from surprise_lib.chapters import departures
 
 
 def _run(method: str, variant: str, seed: int, returns: list[float], **extra) -> pd.DataFrame:
@@ -27,11 +27,11 @@ def test_first_rewarded_epoch_and_the_variant_table() -> None:
         _run("trpo", "raw", 0, never),  # one seed only: no row
         _run("trpo", "default", 0, late), _run("trpo", "default", 1, late),
     ])  # fmt: skip
-    first = studies.first_rewarded_epoch(runs)
+    first = departures.first_rewarded_epoch(runs)
     assert np.isnan(first[("cartpole", "ours", "raw", 0)])
     assert first[("cartpole", "ours", "raw", 1)] == 5
     assert first[("cartpole", "ours", "default", 1)] == 0
-    table = studies.variant_table(runs, ["ours", "trpo"], ("raw", "default"))
+    table = departures.variant_table(runs, ["ours", "trpo"], ("raw", "default"))
     assert list(table.index) == ["ours"]
     row = table.loc["ours"]
     assert row["earning reward, raw"] == "1 of 2" and row["earning reward, default"] == "2 of 2"
@@ -47,7 +47,7 @@ def test_model_table_counts_goals_and_the_student_penalty() -> None:
              student_return=[1.0] * 30, student_surprise=kl, eta_student=[0.5] * 30)
         for s in range(2)
     ])  # fmt: skip
-    table = studies.model_table(runs, {"default": "authors'"})
+    table = departures.model_table(runs, {"default": "authors'"})
     row = table.loc[("authors'", "ours")]
     assert row["Teacher at the goal"].startswith("1/2 [")
     assert row["Student at the goal"].startswith("2/2 [")
@@ -58,18 +58,18 @@ def test_model_table_counts_goals_and_the_student_penalty() -> None:
 def test_read_sb3_reads_the_study_and_names_a_bad_folder(tmp_path) -> None:
     (tmp_path / "about.json").write_text(json.dumps({"experiment": "cartpole"}))
     with pytest.raises(ValueError, match="no seed"):
-        studies.read_sb3(tmp_path)
+        departures.read_sb3(tmp_path)
     for seed in (0, 1, 10):
         pd.DataFrame({"epoch": [0, 1], "teacher_return": [0.0, 3.0], "episodes": [2, 2]}).to_csv(
             tmp_path / f"seed{seed}.csv", index=False
         )
-    table = studies.read_sb3(tmp_path)
+    table = departures.read_sb3(tmp_path)
     assert sorted(table.seed.unique()) == [0, 1, 10] and set(table.method) == {"sb3-ppo"}
-    rows = studies.learner_rows(table, {"sb3-ppo": "trusted"})
+    rows = departures.learner_rows(table, {"sb3-ppo": "trusted"})
     assert rows.loc["trusted", "Teachers earning reward"] == "3 / 3"
     pd.DataFrame({"epoch": [0]}).to_csv(tmp_path / "seed2.csv", index=False)
     with pytest.raises(ValueError, match="seed2.csv: no column teacher_return"):
-        studies.read_sb3(tmp_path)
+        departures.read_sb3(tmp_path)
 
 
 def test_model_study_reads_goals_gaps_and_the_fisher_test() -> None:
@@ -81,7 +81,7 @@ def test_model_study_reads_goals_gaps_and_the_fisher_test() -> None:
         ]
         for s, goal in enumerate(goals)
     ])  # fmt: skip
-    study = studies.ModelStudy.of(runs)
+    study = departures.ModelStudy.of(runs)
     assert study.held("ours", "default") == (1, 4)
     assert study.held_over("surprise", ["default", "fit"]) == (7, 8)
     assert study.median_kl("fit") == pytest.approx(0.4)
@@ -98,7 +98,7 @@ def test_model_study_names_when_a_lost_goal_was_found() -> None:
         _run("ours", "default", 0, found_then_lost, student_surprise=[0.1] * 30),
         _run("ours", "default", 1, [1.0] * 30, student_surprise=[0.1] * 30),
     ])  # fmt: skip
-    failed = studies.ModelStudy.of(runs).failed("ours", "default")
+    failed = departures.ModelStudy.of(runs).failed("ours", "default")
     assert failed.to_dict() == {0: 5.0}
 
 
@@ -111,4 +111,4 @@ def test_model_study_names_when_a_lost_goal_was_found() -> None:
     ],
 )
 def test_power_of_ten_rounds_the_mantissa(x: float, shown: str) -> None:
-    assert studies.power_of_ten(x) == shown
+    assert departures.power_of_ten(x) == shown

@@ -1,4 +1,4 @@
-"""Tests of `surprise_lib.surprise`: the Teacher's surprise as an NLL, the
+"""Tests of `surprise_lib.learning.surprise`: the Teacher's surprise as an NLL, the
 Student's surprise against the closed-form diagonal-Gaussian KL, its
 Monte-Carlo estimate, the weights eta and the shaped reward."""
 
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from surprise_lib import surprise
-from surprise_lib.dynamics import BOOK_MODEL, GaussianDynamics
+from surprise_lib.learning import surprise
+from surprise_lib.learning.dynamics import BOOK_MODEL, GaussianDynamics
 
 torch.set_num_threads(1)
 
@@ -287,7 +287,7 @@ def test_shaped_reward_of_stacked_members_is_each_members_own():
     gives each member the reward its own model gives it alone (rel. 1e-5: the
     stacked layers multiply through ``baddbmm``, a lone model through plain
     GEMM, which round differently at about 1e-7)."""
-    from surprise_lib.stacked_dynamics import StackedDynamics
+    from surprise_lib.learning.stacked_dynamics import StackedDynamics
 
     teachers = [GaussianDynamics(2, 1, SMALL, seed=s) for s in (3, 4, 5)]
     students = [GaussianDynamics(2, 1, SMALL, seed=s) for s in (6, 7, 8)]

@@ -10,11 +10,11 @@ import pytest
 import torch
 from loop_checks import assert_resumes_exactly
 
-from surprise_lib.agent import LearnerSettings
-from surprise_lib.dynamics import DynamicsSettings
+from surprise_lib.engine.learners import LearnerSettings
+from surprise_lib.engine.teaching import METHODS, BatchLoop, TeachingConfig, run
 from surprise_lib.envs import EXPERIMENTS
-from surprise_lib.teaching import METHODS, BatchLoop, TeachingConfig, run
-from surprise_lib.trpo import TRPOSettings
+from surprise_lib.learning.dynamics import DynamicsSettings
+from surprise_lib.learning.trpo import TRPOSettings
 
 torch.set_num_threads(1)
 TINY = dict(epochs=2, batch_size=100, num_envs=2)
@@ -184,7 +184,7 @@ def field_docs(cls: type) -> dict[str, str]:
 def test_every_field_has_a_doc_line():
     import dataclasses
 
-    from surprise_lib.settings import Settings
+    from surprise_lib.core.settings import Settings
 
     def walk(cls):
         docs = field_docs(cls)
@@ -245,8 +245,8 @@ def test_our_trpo_matches_sb3_contrib_on_cartpole():
     mean is at least 60% of sb3-contrib's."""
     from stable_baselines3.common.env_util import make_vec_env
 
-    from surprise_lib.agent import train
-    from surprise_lib.reference import sb3_trpo
+    from surprise_lib.chapters.reference import sb3_trpo
+    from surprise_lib.engine.learners import train
 
     settings = LearnerSettings(trpo=TRPOSettings(cg_damping=0.1))
     ours, theirs = [], []
@@ -287,7 +287,7 @@ def test_sb3_ppo_history_is_a_per_epoch_table_of_finished_episodes(tmp_path, mon
     left in the temporary folder; bad arguments are refused by name."""
     import tempfile
 
-    from surprise_lib.reference import sb3_ppo_history
+    from surprise_lib.chapters.reference import sb3_ppo_history
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     history = sb3_ppo_history("mountaincar", seed=0, epochs=3, batch_size=1000, num_envs=2)
@@ -314,7 +314,7 @@ def test_halfcheetah_history_is_the_same_on_the_batched_env(experiment, monkeypa
     and with the head limit the Student's episodes also end early."""
     import functools
 
-    from surprise_lib import stacked_rollout
+    from surprise_lib.engine import sampler
     from surprise_lib.envs import SparseHalfCheetahVectorEnv
 
     cfg = TeachingConfig(experiment=experiment, seed=0, epochs=3, batch_size=2000, kl_samples=1)
@@ -322,8 +322,8 @@ def test_halfcheetah_history_is_the_same_on_the_batched_env(experiment, monkeypa
     assert isinstance(batched.teacher_sampler.envs, SparseHalfCheetahVectorEnv)
     for _ in range(cfg.epochs):
         batched.epoch()
-    sync_path = functools.partial(stacked_rollout.make_vec_env, batched=False)
-    monkeypatch.setattr(stacked_rollout, "make_vec_env", sync_path)
+    sync_path = functools.partial(sampler.make_vec_env, batched=False)
+    monkeypatch.setattr(sampler, "make_vec_env", sync_path)
     reference = BatchLoop([cfg])
     assert isinstance(reference.student_sampler.envs, gym.vector.SyncVectorEnv)
     for _ in range(cfg.epochs):

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from surprise_lib.versions import (
+from surprise_lib.chapters.mixed_versions import (
     batching_check,
     cpu_check,
     detectable,
@@ -98,7 +98,7 @@ def test_the_figure_has_a_panel_per_agent():
 
 
 def test_batching_check_splits_one_variant_by_the_manifests(tmp_path, monkeypatch):
-    from surprise_lib import results
+    from surprise_lib.experiments import results
 
     runs = fake_runs(30.0).assign(variant="default")  # one variant: the manifests split it
     manifests = {
@@ -117,7 +117,7 @@ def test_batching_check_splits_one_variant_by_the_manifests(tmp_path, monkeypatc
 
 
 def test_cpu_check_splits_one_variant_by_the_cpu_its_manifests_name(tmp_path, monkeypatch):
-    from surprise_lib import results
+    from surprise_lib.experiments import results
 
     runs = fake_runs(30.0).assign(variant="default")
     cpu = {run: "AMD EPYC" if run.startswith("batched") else "Intel Xeon" for run in runs.run}
@@ -134,7 +134,7 @@ def test_cpu_check_splits_one_variant_by_the_cpu_its_manifests_name(tmp_path, mo
 
 
 def test_cpu_check_can_keep_only_the_runs_made_alone(tmp_path, monkeypatch):
-    from surprise_lib import results
+    from surprise_lib.experiments import results
 
     runs = fake_runs(30.0).assign(variant="default")
     # Intel ran the "default" seeds, AMD the "batched" ones; seeds 0-3 of each

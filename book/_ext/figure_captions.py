@@ -1,7 +1,7 @@
 """Number, caption and describe the figures that the chapters draw.
 
 Each matplotlib figure a chapter shows is a PNG that carries two text fields
-(``surprise_lib.figure_text``): ``Title`` and ``Description``. Here each such
+(``surprise_lib.chapters.figure_text``): ``Title`` and ``Description``. Here each such
 image in a cell's output becomes a numbered figure whose caption is the title
 (its ``$...$`` typeset as maths) and whose alt text is the description, in
 place of the image's file name. Images without those fields are left alone.

@@ -1,7 +1,7 @@
 """Move large media out of the pages into files that load when they are needed.
 
 A chapter shows an animation as an ``<img>`` whose ``src`` is a data URI
-(``surprise_lib.animation.Animation``), so that the notebook stays
+(``surprise_lib.chapters.animation.Animation``), so that the notebook stays
 self-contained in JupyterLab. Copied as they are into a page, a few of them
 weigh megabytes that a reader downloads before seeing the first line. Here,
 while each page is written, every ``<img>``, ``<video>``, ``<audio>`` or

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from surprise_lib.stats import Comparison, wilson_interval
+from surprise_lib.core.stats import Comparison, wilson_interval
 
 LABEL = {"ours": "balancing Teacher", "surprise": "surprise-maximising Teacher"}
 WORDS = "none one two three four five six seven eight nine ten".split()
@@ -126,7 +126,7 @@ def replays_reading(summary: pd.DataFrame) -> str:
 
 def curve_reading(ours: pd.DataFrame, surprise: pd.DataFrame, base: float, at: int = 50) -> str:
     """Both Teachers' mean force over training, as mean and std over seeds by epoch
-    (:func:`surprise_lib.bands.mean_std`), read at epoch ``at`` and at the end, where the
+    (:func:`surprise_lib.chapters.bands.mean_std`), read at epoch ``at`` and at the end, where the
     balancing Teacher is compared with the untrained policy's force ``base``."""
     o, s = ours.loc[at, "mean"], surprise.loc[at, "mean"]
     early = f"At epoch {at} the two Teachers push about equally hard"
@@ -157,7 +157,7 @@ def plan_reading(row: pd.Series, stages: pd.DataFrame) -> str:
 
 
 def post_hoc_reading(post) -> str:
-    """The post hoc reading of C3 (:func:`surprise_lib.sensitivity.among_found`)."""
+    """The post hoc reading of C3 (:func:`surprise_lib.analysis.sensitivity.among_found`)."""
     alike = not post.p_welch < 0.05
     last = """The forces differ among the successful Teachers too, so the verdict does not
         come only from the Teachers that fail."""
@@ -357,7 +357,7 @@ def both_cars_reading(rows: pd.DataFrame) -> str:
 
 def takeaway(row: pd.Series, post) -> str:
     """The takeaway on C3 (plain text, for glue), from its plan's row and the
-    post hoc reading (:func:`surprise_lib.sensitivity.among_found`)."""
+    post hoc reading (:func:`surprise_lib.analysis.sensitivity.among_found`)."""
     text = "The paper's claim of larger forces for the weaker car is " + TAKEAWAY[row.verdict]
     if row.verdict != "reproduced" and post.never_a > post.never_b and not post.p_welch < 0.05:
         text += ", and more of its Teachers never reach the flag. Among Teachers that do, "

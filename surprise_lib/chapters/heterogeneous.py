@@ -10,7 +10,7 @@ from collections.abc import Iterable, Mapping
 
 import pandas as pd
 
-from surprise_lib.stats import Comparison
+from surprise_lib.core.stats import Comparison
 
 MODEL_NAMES = {"default": "authors'", "book-model": "book's"}
 NUMBER_WORDS = "none one two three four five six seven eight nine ten".split()

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from surprise_lib.report import support
-from surprise_lib.stats import per_seed
+from surprise_lib.analysis.report import support
+from surprise_lib.core.stats import per_seed
 
 #: A MountainCar episode earns 100 or nothing: a late mean above 50 holds the flag.
 HELD = 50.0

@@ -119,7 +119,7 @@ __all__ = [
 
 
 def vector_state(envs: Any) -> dict[str, Any]:
-    """The state of a vector env made by :func:`surprise_lib.rollout.make_vec_env`,
+    """The state of a vector env made by :func:`surprise_lib.engine.rollout.make_vec_env`,
     for checkpoints: a batched env saves its arrays and generators; a
     ``SyncVectorEnv`` of MuJoCo copies saves each copy's positions,
     velocities, simulation time, episode clock and start-state generator."""

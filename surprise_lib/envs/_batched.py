@@ -35,7 +35,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from surprise_lib.checks import integer
+from surprise_lib.core.checks import integer
 
 
 class BatchedClassicEnv(VectorEnv):

@@ -38,7 +38,7 @@ from gymnasium import spaces
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 from gymnasium.vector import AutoresetMode
 
-from surprise_lib.checks import no_unknown, positive
+from surprise_lib.core.checks import no_unknown, positive
 from surprise_lib.envs._batched import BatchedClassicEnv
 
 GRAVITY = 9.8

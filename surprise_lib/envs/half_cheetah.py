@@ -40,7 +40,7 @@ from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 from gymnasium.envs.mujoco.mujoco_env import expand_model_path
 from gymnasium.vector import AutoresetMode
 
-from surprise_lib.checks import integer, is_real, no_unknown, positive, positive_or_none
+from surprise_lib.core.checks import integer, is_real, no_unknown, positive, positive_or_none
 from surprise_lib.envs._batched import BatchedClassicEnv
 
 DISTANCE = 5.0

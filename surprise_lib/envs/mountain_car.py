@@ -28,7 +28,7 @@ from gymnasium import spaces
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
 from gymnasium.vector import AutoresetMode
 
-from surprise_lib.checks import no_unknown, positive
+from surprise_lib.core.checks import no_unknown, positive
 from surprise_lib.envs._batched import BatchedClassicEnv
 
 MIN_POSITION = -1.2

@@ -1,0 +1,323 @@
+"""Many small networks as one: parameters stacked along a leading member axis.
+
+Training sixteen runs of a 128-wide MLP one after another pays torch's
+per-operation overhead sixteen times; stacking their weights as (M, out, in)
+tensors and multiplying with :func:`torch.baddbmm` pays it once (the way
+model-based RL trains its model ensembles). Autograd differentiates the
+stack as a whole; since a member's output depends on its own slice only,
+every gradient, and every elementwise optimiser step such as Adam's, stays
+per member.
+
+Bit for bit: with one torch thread, a member's outputs and gradients through
+``baddbmm`` are the same in any slot of any batch of two or more members (a
+batch of one takes plain GEMM, which rounds differently). Elementwise
+functions are computed by vector instructions except for the last few
+elements of a tensor, which take a scalar path that rounds transcendental
+functions differently. :class:`surprise_lib.engine.loop.BatchLoop` therefore
+always trains one ballast member after the real ones: every real member then
+has two or more members beside it and never holds a tensor's last elements,
+so a run trained alone equals the same run trained beside others. That
+holds where the ballast's share of a tensor covers its scalar tail; Adam's
+fused kernel, whose tail is up to 15 numbers, meets tensors with one to six
+numbers per member (output biases, log-stds), which
+:class:`MemberAdam` therefore steps member by
+member, each laid out as in a batch of one.
+
+- :class:`StackedMLP`, an MLP per member, built from M ``nn.Sequential``s;
+- :class:`StackedPolicy`, M Gaussian or categorical policies of
+  :mod:`surprise_lib.learning.policies`, returning one distribution of batch shape (M, N);
+- :class:`StackedValue`, M value functions;
+- :class:`MemberAdam`, the Adam that steps them.
+
+Each can write a member back into the module it was built from
+(:meth:`StackedMLP.write_member`), which the samplers and the saved policies use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torch.distributions import Categorical, Distribution, Independent, Normal
+
+from surprise_lib.learning.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
+
+
+class _Tanh(torch.autograd.Function):
+    """tanh, computed as ``2 sigmoid(2x) - 1``, with derivatives ``1 - tanh^2``."""
+
+    @staticmethod
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(2 * x).mul_(2).sub_(1)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        ctx.save_for_backward(output)
+        ctx.save_for_forward(output)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+    @staticmethod
+    def jvp(ctx, tangent: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(tangent, y)
+
+
+def tanh(x: torch.Tensor) -> torch.Tensor:
+    """``tanh(x)``, computed as ``2 sigmoid(2x) - 1``.
+
+    The same function; torch's own ``tanh`` on CPU takes several times as
+    long as its ``sigmoid`` (measured with one thread: 5.4 ms against 1.2 ms
+    on a million floats), and the tanh layers are a large part of a TRPO
+    step. The result differs from ``torch.tanh`` by at most about 2e-7; the
+    derivatives (reverse and forward mode) are torch's own ``1 - tanh^2``.
+    """
+    return _Tanh.apply(x)
+
+
+ACTIVATIONS = {nn.Tanh: tanh, nn.ReLU: torch.relu}
+
+
+def stacked_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """``x (M, N, in) @ weight (M, out, in)^T + bias (M, out)`` -> (M, N, out)."""
+    return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+
+
+class StackedMLP(nn.Module):
+    """M multilayer perceptrons of one shape, evaluated together.
+
+    Args:
+        members: M ``nn.Sequential``s of ``nn.Linear`` layers with one kind of
+            activation (tanh or ReLU) between them, all of the same sizes (as
+            :func:`surprise_lib.learning.policies.mlp` builds them). Their current weights
+            are copied; the modules themselves are not kept.
+        activate_last: apply the activation after the last layer too (the
+            dynamics models' ReLU body ends with one).
+    """
+
+    def __init__(self, members: Sequence[nn.Sequential], activate_last: bool = False) -> None:
+        super().__init__()
+        self.activate_last = activate_last
+        if not members:
+            raise ValueError("a stack needs at least one member, got 0")
+        layers = [[m for m in seq if isinstance(m, nn.Linear)] for seq in members]
+        kinds = {type(m) for seq in members for m in seq if not isinstance(m, nn.Linear)}
+        if len(kinds) > 1 or not kinds <= set(ACTIVATIONS):
+            raise ValueError(
+                f"members must share one activation of {list(ACTIVATIONS)}, got {kinds}"
+            )
+        shapes = {tuple(tuple(layer.weight.shape) for layer in seq) for seq in layers}
+        if len(shapes) != 1:
+            raise ValueError(f"members must have the same layer shapes, got {sorted(shapes)}")
+        self.activation = ACTIVATIONS[kinds.pop()] if kinds else tanh
+        self.weights = nn.ParameterList(
+            nn.Parameter(torch.stack([seq[i].weight.detach() for seq in layers]))
+            for i in range(len(layers[0]))
+        )
+        self.biases = nn.ParameterList(
+            nn.Parameter(torch.stack([seq[i].bias.detach() for seq in layers]))
+            for i in range(len(layers[0]))
+        )
+
+    @property
+    def members(self) -> int:
+        return self.weights[0].shape[0]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(M, N, in) -> (M, N, out)."""
+        last = len(self.weights) - 1
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = stacked_linear(x, weight, bias)
+            if i < last or self.activate_last:
+                x = self.activation(x)
+        return x
+
+    @torch.no_grad()
+    def write_member(self, m: int, seq: nn.Sequential) -> None:
+        """Copy member ``m``'s weights into ``seq`` (a module of the same shape)."""
+        layers = [layer for layer in seq if isinstance(layer, nn.Linear)]
+        for layer, weight, bias in zip(layers, self.weights, self.biases, strict=True):
+            layer.weight.copy_(weight[m])
+            layer.bias.copy_(bias[m])
+
+
+class StackedPolicy(nn.Module):
+    """M policies of :mod:`surprise_lib.learning.policies` (all Gaussian or all categorical).
+
+    ``policy(obs)`` with obs (M, N, obs_dim) returns one distribution of batch
+    shape (M, N): ``Independent(Normal)`` with event shape (act_dim,), or
+    ``Categorical``.
+    """
+
+    def __init__(self, members: Sequence[GaussianPolicy | CategoricalPolicy]) -> None:
+        super().__init__()
+        kinds = {type(p) for p in members}
+        if len(kinds) != 1 or not kinds <= {GaussianPolicy, CategoricalPolicy}:
+            raise ValueError(f"members must be all Gaussian or all categorical, got {kinds}")
+        self.discrete = kinds == {CategoricalPolicy}
+        if self.discrete:
+            self.net = StackedMLP([p.logits_net for p in members])
+        else:
+            self.net = StackedMLP([p.mean_net for p in members])
+            self.log_std = nn.Parameter(torch.stack([p.log_std.detach() for p in members]))
+
+    def forward(self, obs: torch.Tensor, raw: bool = False) -> Distribution | tuple:
+        """The distribution at ``obs``; with ``raw``, its parameters instead, as
+        a tuple of tensors (:meth:`distribution` turns them into the distribution)."""
+        out = self.net(obs)
+        if self.discrete:
+            parameters = (out,)
+        else:
+            parameters = (out, self.log_std.unsqueeze(1).expand_as(out))
+        return parameters if raw else self.distribution(parameters)
+
+    def distribution(self, parameters: tuple[torch.Tensor, ...]) -> Distribution:
+        """(M, N, K) logits, or (M, N, act_dim) means and log-stds, as a distribution."""
+        if self.discrete:
+            return Categorical(logits=parameters[0], validate_args=False)
+        mean, log_std = parameters
+        normal = Normal(mean, log_std.exp(), validate_args=False)
+        return Independent(normal, 1, validate_args=False)
+
+    @torch.no_grad()
+    def write_member(self, m: int, policy: GaussianPolicy | CategoricalPolicy) -> None:
+        """Copy member ``m`` into ``policy`` (one of the kind it was built from)."""
+        if self.discrete:
+            self.net.write_member(m, policy.logits_net)
+        else:
+            self.net.write_member(m, policy.mean_net)
+            policy.log_std.copy_(self.log_std[m])
+
+
+class StackedValue(nn.Module):
+    """M value functions: (M, N, obs_dim) -> (M, N)."""
+
+    def __init__(self, members: Sequence[ValueFunction]) -> None:
+        super().__init__()
+        self.net = StackedMLP([v.net for v in members])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs).squeeze(-1)
+
+    def write_member(self, m: int, value_fn: ValueFunction) -> None:
+        self.net.write_member(m, value_fn.net)
+
+
+def flat_grad(output: torch.Tensor, params: Sequence[torch.Tensor], **kwargs: bool) -> torch.Tensor:
+    """The gradient of ``output`` with respect to stacked ``params`` as (M, P):
+    member m's row is its own parameters' gradient, flattened in order."""
+    grads = torch.autograd.grad(output, params, **kwargs)
+    return torch.cat([g.reshape(g.shape[0], -1) for g in grads], dim=1)
+
+
+def flat_params(params: Sequence[torch.Tensor]) -> torch.Tensor:
+    """Stacked parameters as one (M, P) tensor (a copy)."""
+    return torch.cat([p.detach().reshape(p.shape[0], -1) for p in params], dim=1)
+
+
+def split_flat(params: Sequence[torch.Tensor], flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """An (M, P) tensor cut into tensors shaped like stacked ``params``
+    (contiguous copies: a member's arithmetic must not depend on its neighbours'
+    memory layout)."""
+    sizes = [p[0].numel() for p in params]
+    return tuple(
+        part.reshape(p.shape).contiguous()
+        for p, part in zip(params, flat.split(sizes, dim=1), strict=True)
+    )
+
+
+@torch.no_grad()
+def set_flat_params(params: Sequence[torch.Tensor], flat: torch.Tensor) -> None:
+    """Write an (M, P) tensor back into stacked ``params`` (the inverse of :func:`flat_params`)."""
+    for p, part in zip(params, split_flat(params, flat), strict=True):
+        p.copy_(part)
+
+
+#: A stacked parameter whose members each hold a multiple of this many numbers
+#: leaves no element to the scalar loop of any CPU vector width (16 floats at most).
+_WHOLE_BLOCKS = 16
+
+
+class MemberAdam(torch.optim.Adam):
+    """``torch.optim.Adam(params, lr=lr, fused=True)`` for stacked parameters,
+    each member's step taken exactly as in a batch of one.
+
+    The fused kernel updates a tensor's elements in vector blocks, and the
+    last ``numel % width`` of them (``width`` 8 floats with AVX2, 16 with
+    AVX512) in a scalar loop that computes in double and so rounds otherwise.
+    The ballast owns that tail only when it holds at least ``width - 1``
+    numbers of the tensor; a value head's bias holds one per member, a
+    policy's output bias or log-std one to three (six on HalfCheetah). There
+    which members fall in the tail depends on the batch's size and on the
+    member's slot: with AVX2 a value head's bias took the scalar path in a
+    run alone (2 numbers with its ballast, both in the tail) but the vector
+    path in slots 0-15 of a batch of 20 (21 numbers), and the occasional
+    1-ulp differences this makes grow into different histories within epochs.
+
+    So a parameter whose members hold ``k`` numbers, ``k`` not a multiple of
+    16, is stepped one member at a time, each in a tensor of its own laid out
+    as in a batch of one (its ``k`` numbers, then ``k`` zeros where the
+    ballast's would be; the kernel is elementwise, so only their count
+    matters), and copied back. Any other parameter has no tail in either
+    layout and is stepped whole, as before. With one torch thread (as
+    :mod:`surprise_lib.learning.stacked` requires) every member's arithmetic is thus
+    its run alone's, and a batch of one keeps its bits.
+
+    The state (``step``, ``exp_avg``, ``exp_avg_sq``) and ``state_dict`` are
+    those of ``torch.optim.Adam(..., fused=True)``: either loads the other's.
+    """
+
+    def __init__(self, params, lr: float) -> None:
+        super().__init__(params, lr=lr, fused=True)
+
+    @torch.no_grad()
+    def step(self, closure=None) -> None:
+        if closure is not None:
+            raise ValueError("MemberAdam.step takes no closure")
+        for group in self.param_groups:
+            if group["amsgrad"] or group["maximize"] or group["decoupled_weight_decay"]:
+                raise ValueError("MemberAdam steps plain Adam only")
+            self._step_group(group)
+
+    def _step_group(self, group: dict) -> None:
+        params, grads, exp_avgs, exp_avg_sqs, steps, twins = [], [], [], [], [], []
+        counts = []
+        for p in group["params"]:
+            if p.grad is None:
+                continue
+            state = self.state[p]
+            if not state:  # as torch.optim.Adam initialises a fused group's state
+                state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+                state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            counts.append(state["step"])
+            tensors = (p, p.grad, state["exp_avg"], state["exp_avg_sq"])
+            members, k = p.shape[0], p[0].numel()
+            if k % _WHOLE_BLOCKS == 0:
+                for into, t in zip((params, grads, exp_avgs, exp_avg_sqs), tensors, strict=True):
+                    into.append(t)
+                steps.append(state["step"])
+                continue
+            alone = [
+                torch.cat([t.reshape(members, k), t.new_zeros(members, k)], dim=1) for t in tensors
+            ]
+            for into, t in zip((params, grads, exp_avgs, exp_avg_sqs), alone, strict=True):
+                into.extend(t.unbind(0))
+            steps.extend([state["step"]] * members)  # the kernel only reads it
+            twins.append((tensors, alone, k))
+        if not params:
+            return
+        torch._foreach_add_(counts, 1)  # as torch.optim.Adam counts a fused group's steps
+        beta1, beta2 = group["betas"]
+        torch._fused_adam_(
+            params, grads, exp_avgs, exp_avg_sqs, [], steps,
+            amsgrad=False, lr=group["lr"], beta1=beta1, beta2=beta2,
+            weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,
+        )  # fmt: skip
+        for (p, _, exp_avg, exp_avg_sq), (p_alone, _, avg_alone, sq_alone), k in twins:
+            for t, t_alone in ((p, p_alone), (exp_avg, avg_alone), (exp_avg_sq, sq_alone)):
+                t.view(t.shape[0], k).copy_(t_alone[:, :k])

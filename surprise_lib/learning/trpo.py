@@ -1,0 +1,177 @@
+"""Trust Region Policy Optimisation (Schulman et al. 2015), readable top to bottom.
+
+One update, given a batch of experience and its advantages:
+
+1. the surrogate ``L(theta) = mean(pi_theta(a|s) / pi_old(a|s) * A)`` and its
+   gradient ``g``;
+2. the natural-gradient direction ``x = F^-1 g``, with ``F`` the Fisher
+   matrix (the Hessian of the mean KL between old and new policy), solved by
+   conjugate gradient using only Fisher-vector products;
+3. the largest step along ``x`` allowed by the trust region,
+   ``sqrt(2 delta / x^T F x)``, shrunk by a backtracking line search until the
+   surrogate improves and the measured KL is within ``delta``.
+
+Written for M stacked policies at once (:mod:`surprise_lib.learning.values` on the
+layout; a run alone is M = 1). The Fisher matrix of the members' summed KLs
+is block diagonal, so one Fisher-vector product serves every member, and
+conjugate gradient and the line search keep their scalars per member.
+
+The advantages come from :func:`surprise_lib.learning.values.gae`. The defaults of
+:class:`TRPOSettings` are those of the paper's authors' code (garage): max KL
+0.01, 10 CG iterations, backtracking ratio 0.8 up to 15 times, damping 1e-5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch.distributions import kl_divergence
+
+from surprise_lib.core import checks
+from surprise_lib.core.settings import Settings, setting
+from surprise_lib.learning.stacked import (
+    StackedPolicy,
+    flat_grad,
+    flat_params,
+    set_flat_params,
+    split_flat,
+)
+
+
+@dataclass(frozen=True)
+class TRPOSettings(Settings):
+    """The trust-region step: its radius, the CG solve and the line search."""
+
+    max_kl: float = setting(0.01, checks.positive)
+    """trust-region radius delta on the mean KL(pi_old || pi_new); 0.01 (typical 0.001-0.05)"""
+    cg_iterations: int = setting(10, checks.integer)
+    """conjugate-gradient iterations for F^-1 g; 10 (typical 5-20)"""
+    cg_damping: float = setting(1e-5, checks.non_negative)
+    """added to the Fisher matrix's diagonal; garage 1e-5, sb3-contrib 0.1"""
+    backtrack_ratio: float = setting(0.8, checks.unit_interval)
+    """line-search shrink factor per backtrack; 0.8 (typical 0.5-0.9)"""
+    max_backtracks: int = setting(15, checks.integer)
+    """line-search steps before the update is rejected; 15 (typical 10-20)"""
+
+
+@dataclass
+class TRPOStepStats:
+    """What one TRPO update did to each member, each (M,)."""
+
+    kl: torch.Tensor
+    backtracks: torch.Tensor
+    accepted: torch.Tensor
+
+
+def conjugate_gradients(
+    matrix_vector, b: torch.Tensor, cg_iterations: int, tolerance: float = 1e-10
+) -> torch.Tensor:
+    """Solve ``A_m x_m = b_m`` for every row m of ``b`` (M, P), given
+    ``v -> A v`` row by row; a member whose residual falls below ``tolerance``
+    stops there (its further iterations would divide by a vanishing residual)."""
+    x = torch.zeros_like(b)
+    r, p = b.clone(), b.clone()
+    r_dot = (r * r).sum(dim=1)
+    for _ in range(cg_iterations):
+        active = r_dot >= tolerance
+        if not active.any():
+            break
+        ap = matrix_vector(p)
+        alpha = (r_dot / (p * ap).sum(dim=1)).unsqueeze(1)
+        keep = active.unsqueeze(1)
+        x = torch.where(keep, x + alpha * p, x)
+        r = torch.where(keep, r - alpha * ap, r)
+        new_r_dot = torch.where(active, (r * r).sum(dim=1), r_dot)
+        p = torch.where(keep, r + (new_r_dot / r_dot).unsqueeze(1) * p, p)
+        r_dot = new_r_dot
+    return x
+
+
+def fisher_product(
+    policy: StackedPolicy, obs: torch.Tensor, old_raw: tuple[torch.Tensor, ...], cg_damping: float
+):
+    """``v (M, P) -> (F + cg_damping I) v``, with ``F`` each member's Fisher matrix
+    of its mean KL at the current policy (``old_raw``: its distribution parameters).
+
+    At the old policy the KL's Hessian is ``J^T H J``: ``J`` the Jacobian of the
+    distribution parameters with respect to the weights, ``H`` the KL's Hessian
+    in those parameters. Each product takes ``J v`` by forward-mode
+    differentiation, ``H`` by double backward on the small output tensor
+    alone, and ``J^T`` by one reverse pass: about half the work of double
+    backward through the whole network, for the same matrix.
+    """
+    names = [name for name, _ in policy.named_parameters()]
+    params = tuple(p.detach() for _, p in policy.named_parameters())
+
+    def raw(*weights: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        named = dict(zip(names, weights, strict=True))
+        return torch.func.functional_call(policy, named, (obs,), {"raw": True})
+
+    _, pullback = torch.func.vjp(raw, *params)
+    at = tuple(part.detach().requires_grad_() for part in old_raw)
+    kl = kl_divergence(policy.distribution(old_raw), policy.distribution(at)).mean(dim=1)
+    grad_kl = torch.autograd.grad(kl.sum(), at, create_graph=True)
+
+    def product(v: torch.Tensor) -> torch.Tensor:
+        _, jv = torch.func.jvp(raw, params, split_flat(params, v))
+        terms = sum((g * t).sum() for g, t in zip(grad_kl, jv, strict=True))
+        hjv = torch.autograd.grad(terms, at, retain_graph=True)
+        back = pullback(tuple(h.contiguous() for h in hjv))
+        return torch.cat([b.reshape(b.shape[0], -1) for b in back], dim=1) + cg_damping * v
+
+    return product
+
+
+def trpo_steps(
+    policy: StackedPolicy,
+    obs: torch.Tensor,
+    act: torch.Tensor,
+    advantages: torch.Tensor,
+    settings: TRPOSettings,
+) -> TRPOStepStats:
+    """One TRPO update of every member of ``policy`` in place.
+
+    ``obs`` (M, N, obs_dim), ``act`` (M, N, ...), ``advantages`` (M, N). A
+    member whose line search finds no step that improves its surrogate within
+    the trust region keeps its parameters.
+    """
+    s = settings
+    params = list(policy.parameters())
+    with torch.no_grad():
+        old_raw = policy(obs, raw=True)
+        old_dist = policy.distribution(old_raw)
+        old_logp = old_dist.log_prob(act)
+    dist = policy(obs)
+    objective = (torch.exp(dist.log_prob(act) - old_logp) * advantages).mean(dim=1)
+    grad = flat_grad(objective.sum(), params)
+    fisher = fisher_product(policy, obs, old_raw, s.cg_damping)
+    direction = conjugate_gradients(fisher, grad, cg_iterations=s.cg_iterations)
+    curvature = (direction * fisher(direction)).sum(dim=1)
+    before = objective.detach()
+    old_params = flat_params(params)
+    # A member with no usable curvature takes no step (decided, not accepted).
+    decided = ~(torch.isfinite(curvature) & (curvature > 0))
+    scale = torch.sqrt(2 * s.max_kl / torch.where(decided, 1.0, curvature))
+    full_step = scale.unsqueeze(1) * direction
+    accepted = torch.zeros_like(decided)
+    new_kl = torch.zeros(len(before))
+    backtracks = torch.where(decided, 0, s.max_backtracks)
+    chosen = old_params.clone()
+    with torch.no_grad():
+        for k in range(s.max_backtracks):
+            if decided.all():
+                break
+            candidate = old_params + s.backtrack_ratio**k * full_step
+            set_flat_params(params, candidate)
+            new_dist = policy(obs)
+            after = (torch.exp(new_dist.log_prob(act) - old_logp) * advantages).mean(dim=1)
+            kl_k = kl_divergence(old_dist, new_dist).mean(dim=1)
+            ok = ~decided & (kl_k <= s.max_kl) & (after > before) & torch.isfinite(after)
+            chosen = torch.where(ok.unsqueeze(1), candidate, chosen)
+            new_kl = torch.where(ok, kl_k, new_kl)
+            backtracks = torch.where(ok, k, backtracks)
+            accepted |= ok
+            decided |= ok
+        set_flat_params(params, chosen)
+    return TRPOStepStats(new_kl, backtracks, accepted)
