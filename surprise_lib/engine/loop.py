@@ -11,7 +11,7 @@ learning step of the epoch runs once for all members
 environments are one batched environment for all members (:mod:`surprise_lib.engine.sampler`).
 
 A member's history is bit-identical whether it trains alone or beside others
-(``tests/test_batching.py``): every batch carries a ballast member, a twin of
+(``tests/test_loop.py``): every batch carries a ballast member, a twin of
 its first that is trained and never reported (:mod:`surprise_lib.learning.stacked`
 says why). ``ballast=False`` drops it for a quicker interactive run, whose
 history then differs from the exact one in float rounding only (about 1e-7 in
