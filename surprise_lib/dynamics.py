@@ -1,5 +1,12 @@
-"""The learned dynamics models: the public name the design lists for
-:mod:`surprise_lib.learning.dynamics`, which holds them."""
+"""The learned dynamics models (``GaussianDynamics``).
 
-from surprise_lib.learning.dynamics import *  # noqa: F403
-from surprise_lib.learning.dynamics import __all__  # noqa: F401
+The short name the design lists for :mod:`surprise_lib.learning.dynamics`:
+``surprise_lib.dynamics`` is that module itself, the same object (every name in
+it, and every patch of it, is shared), not a copy of its names.
+"""
+
+import sys
+
+from surprise_lib.learning import dynamics as _module
+
+sys.modules[__name__] = _module

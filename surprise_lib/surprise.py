@@ -1,5 +1,12 @@
-"""The two surprises, their weights and the shaped reward: the public name the design lists for
-:mod:`surprise_lib.learning.surprise`, which holds them."""
+"""The two surprises, their weights and the shaped reward.
 
-from surprise_lib.learning.surprise import *  # noqa: F403
-from surprise_lib.learning.surprise import __all__  # noqa: F401
+The short name the design lists for :mod:`surprise_lib.learning.surprise`:
+``surprise_lib.surprise`` is that module itself, the same object (every name in
+it, and every patch of it, is shared), not a copy of its names.
+"""
+
+import sys
+
+from surprise_lib.learning import surprise as _module
+
+sys.modules[__name__] = _module

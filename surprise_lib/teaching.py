@@ -1,5 +1,12 @@
-"""The Teacher-Student loop: the public name the design lists for
-:mod:`surprise_lib.engine.teaching`, which holds them."""
+"""The Teacher-Student loop (``TeachingConfig``, ``run``, ``run_batch``).
 
-from surprise_lib.engine.teaching import *  # noqa: F403
-from surprise_lib.engine.teaching import __all__  # noqa: F401
+The short name the design lists for :mod:`surprise_lib.engine.teaching`:
+``surprise_lib.teaching`` is that module itself, the same object (every name in
+it, and every patch of it, is shared), not a copy of its names.
+"""
+
+import sys
+
+from surprise_lib.engine import teaching as _module
+
+sys.modules[__name__] = _module
