@@ -36,6 +36,7 @@ from contextlib import contextmanager
 import torch
 from torch.profiler import ProfilerActivity, profile
 
+from surprise_lib.engine import learners
 from surprise_lib.engine import loop as engine_loop
 from surprise_lib.engine.loop import BatchLoop
 from surprise_lib.engine.sampler import StackedSampler
@@ -51,8 +52,8 @@ MEMBERS = {"mountaincar": 16, "cartpole": 16, "halfcheetah": 4}
 PRODUCTS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
 # The epoch's phases: functions the loop calls, by the module attribute it calls.
 PHASES = {
-    "TRPO": (engine_loop, "trpo_steps"),
-    "value fit": (engine_loop, "fit_values"),
+    "TRPO": (learners, "trpo_steps"),
+    "value fit": (learners, "fit_values"),
     "cloning": (engine_loop, "clone_students"),
     "shaped reward": (engine_loop, "shaped_reward"),
     "rollouts": (StackedSampler, "collect"),
@@ -130,7 +131,8 @@ def gemm_rate(shape: tuple[int, int, int, int], seconds: float = 0.3) -> float:
 def physics_seconds(loop: BatchLoop) -> float:
     """MuJoCo's time for the epoch's environment steps (0 for the classic tasks)."""
     env = loop.teacher_sampler.envs
-    unwrapped = env.envs[0].unwrapped if hasattr(env, "envs") else None
+    # gymnasium's SyncVectorEnv holds environments; the batched ones are one.
+    unwrapped = env.envs[0].unwrapped if hasattr(env, "envs") else env.unwrapped
     model = getattr(unwrapped, "model", None)
     if model is None:
         return 0.0

@@ -1,0 +1,47 @@
+"""The benchmarks still run against today's library: each imports, and the floor
+benchmark's phase timers wrap functions the epoch really calls.
+
+The benchmarks themselves are timed by hand (they print ratios); these tests
+only keep them from silently breaking when the library moves.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"benchmark_{name}", BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in BENCHMARKS.glob("*.py")))
+def test_every_benchmark_imports(name: str) -> None:
+    assert callable(_load(name).main)
+
+
+def test_every_phase_of_the_floor_benchmark_is_timed_in_an_epoch() -> None:
+    floor = _load("floor")
+    loop = floor.loop_of("mountaincar", 2)
+    table: dict[str, float] = defaultdict(float)
+    loop.epoch()  # the first epoch clones no Student from a trained Teacher yet
+    with floor.phases(table):
+        loop.epoch()
+    assert set(table) == set(floor.PHASES), f"never called: {set(floor.PHASES) - set(table)}"
+    assert all(seconds > 0 for seconds in table.values())
+    for owner, attr in floor.PHASES.values():  # and every wrapper is taken off again
+        assert not getattr(getattr(owner, attr), "__name__", "").startswith("wrapper")
+
+
+def test_the_floor_counts_mujocos_physics_on_halfcheetah_only() -> None:
+    floor = _load("floor")
+    assert floor.physics_seconds(floor.loop_of("mountaincar", 1)) == 0.0
+    assert floor.physics_seconds(floor.loop_of("halfcheetah", 1)) > 0.0
