@@ -22,15 +22,14 @@ Run: ``.venv/bin/python benchmarks/batch.py --task mountaincar cartpole``
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import statistics
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
+from surprise_lib.experiments.rerun import code_at
 from surprise_lib.experiments.restore import LAST_SINGLE_LOOP
 
 REPO = Path(__file__).resolve().parents[1]
@@ -76,20 +75,6 @@ def measure(experiment: str, members: int, warmup: int, epochs: int, tree: Path)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-@contextlib.contextmanager
-def worktree(commit: str):
-    """A temporary detached worktree of ``commit``, removed afterwards."""
-    with tempfile.TemporaryDirectory(prefix="batch-benchmark-") as tmp:
-        tree = Path(tmp) / "code"
-        git = ["git", "-C", str(REPO)]
-        subprocess.run([*git, "worktree", "add", "--detach", str(tree), commit], check=True,
-                       capture_output=True)  # fmt: skip
-        try:
-            yield tree
-        finally:
-            subprocess.run([*git, "worktree", "remove", "--force", str(tree)], check=False)
-
-
 def report(task: str, args: argparse.Namespace, tree: Path) -> None:
     """Time every case of ``task`` and print the table."""
     experiment = EXPERIMENTS[task]
@@ -120,7 +105,7 @@ def main() -> None:
     parser.add_argument("--baseline", default=LAST_SINGLE_LOOP,
                         help="the commit whose single-run loop is the baseline")  # fmt: skip
     args = parser.parse_args()
-    with worktree(args.baseline) as tree:
+    with code_at(args.baseline) as tree:
         for task in args.task:
             report(task, args, tree)
 

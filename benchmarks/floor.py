@@ -23,15 +23,25 @@ Run (one torch thread, as the runner trains)::
 
     .venv/bin/python benchmarks/floor.py --task mountaincar cartpole
     .venv/bin/python benchmarks/floor.py --task halfcheetah --members 4 --rounds 2
+
+``--before COMMIT`` measures that commit's engine too (in a temporary git
+worktree, in child processes alternating with this one) and prints the two
+side by side, with the speed-up per member-epoch.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
+import json
+import os
+import subprocess
+import sys
 import time
 from collections import defaultdict
 from contextlib import contextmanager
+from pathlib import Path
 
 import torch
 from torch.profiler import ProfilerActivity, profile
@@ -48,6 +58,7 @@ EXPERIMENTS = {
     "cartpole": "cartpole-polemass",
     "halfcheetah": "halfcheetah-headangle",
 }
+REPO = Path(__file__).resolve().parents[1]
 MEMBERS = {"mountaincar": 16, "cartpole": 16, "halfcheetah": 4}
 PRODUCTS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
 # The epoch's phases: functions the loop calls, by the module attribute it calls.
@@ -181,23 +192,98 @@ def measure(task: str, members: int, rounds: int) -> dict[str, float]:
     return row
 
 
+def print_row(title: str, row: dict) -> None:
+    print(title)
+    for name, value in row.items():
+        print(f"  {name:<22} {formatted(name, value)}")
+    print(f"  {'other (Python, GAE)':<22} {100 * rest(row):.0f} %")
+
+
+def formatted(name: str, value) -> str:
+    if name.endswith("share") or name == "at the floor":
+        return f"{100 * value:.0f} %"
+    return f"{value:.3g}" if isinstance(value, float) else str(value)
+
+
+def rest(row: dict) -> float:
+    """The epoch's share outside the timed phases (Python between them, GAE)."""
+    return 1.0 - sum(v for k, v in row.items() if k.endswith("share"))
+
+
+def measured_at(tree: Path, task: str, members: int, rounds: int) -> dict:
+    """:func:`measure` in a child process on the library of ``tree``."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": str(tree)}
+    args = [sys.executable, str(Path(__file__).resolve()), "--task", task, "--json",
+            "--members", str(members), "--rounds", str(rounds)]  # fmt: skip
+    out = subprocess.run(args, capture_output=True, text=True, env=env, check=True, cwd=tree)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def shared_limits(best: dict[str, dict], every: list[dict], members: int) -> None:
+    """Give both engines the machine's best measured limits: the highest GEMM
+    rate any child measured at each shape and the shortest physics time (the
+    two engines step the same environments), and recompute their floors."""
+    rates: dict[str, float] = defaultdict(float)
+    for row in every:
+        shape = str(row["GEMM shape"])
+        rates[shape] = max(rates[shape], row["GEMM GFLOP/s"])
+    physics = min(row["physics s"] for row in every)
+    for row in best.values():
+        row["GEMM GFLOP/s"] = rates[str(row["GEMM shape"])]
+        row["physics s"] = physics
+        row["floor s"] = row["GFLOP/epoch"] / row["GEMM GFLOP/s"] + physics
+        row["at the floor"] = row["floor s"] / (row["epoch s/member"] * members)
+
+
+def side_by_side(task: str, members: int, rounds: int, before: str, tree: Path) -> None:
+    """The floor of ``before``'s engine and of this one, measured alternately."""
+    rows = {"before": [], "now": []}
+    for _ in range(rounds):
+        rows["before"].append(measured_at(tree, task, members, 1))
+        rows["now"].append(measured_at(REPO, task, members, 1))
+    best = {k: min(v, key=lambda r: r["epoch s/member"]) for k, v in rows.items()}
+    shared_limits(best, [row for v in rows.values() for row in v], members)
+    print(f"{EXPERIMENTS[task]}, batch of {members}, best of {rounds} alternate rounds:")
+    print(f"  {'':<22} {'before (' + before[:7] + ')':>18} {'now':>10}")
+    for name in best["now"]:
+        old, new = best["before"].get(name, ""), best["now"][name]
+        print(f"  {name:<22} {formatted(name, old):>18} {formatted(name, new):>10}")
+    print(f"  {'other (Python, GAE)':<22} {100 * rest(best['before']):>16.0f} % "
+          f"{100 * rest(best['now']):>8.0f} %")  # fmt: skip
+    speedup = best["before"]["epoch s/member"] / best["now"]["epoch s/member"]
+    print(f"  speed-up per member-epoch: {speedup:.2f}x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", nargs="+", choices=list(EXPERIMENTS), default=list(MEMBERS))
     parser.add_argument("--members", type=int, default=None, help="batch size (per task default)")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument(
+        "--before",
+        default=None,
+        help="also measure the engine of this commit, alternately with this one",
+    )
+    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    for task in args.task:
-        members = args.members or MEMBERS[task]
-        row = measure(task, members, args.rounds)
-        print(f"{EXPERIMENTS[task]}, batch of {members} (ballast on), best of {args.rounds}:")
-        for name, value in row.items():
-            text = f"{value:.3g}" if isinstance(value, float) else str(value)
-            if name.endswith("share") or name == "at the floor":
-                text = f"{100 * value:.0f} %"
-            print(f"  {name:<22} {text}")
-        rest = 1.0 - sum(v for k, v in row.items() if k.endswith("share"))
-        print(f"  {'other (Python, GAE)':<22} {100 * rest:.0f} %")
+    with contextlib.ExitStack() as stack:
+        tree = None
+        if args.before:
+            # Imported here: a child process runs this file on the older library.
+            from surprise_lib.experiments.rerun import code_at
+
+            tree = stack.enter_context(code_at(args.before))
+        for task in args.task:
+            members = args.members or MEMBERS[task]
+            if tree is not None:
+                side_by_side(task, members, args.rounds, args.before, tree)
+                continue
+            row = measure(task, members, args.rounds)
+            if args.json:
+                print(json.dumps(row))
+            else:
+                print_row(f"{EXPERIMENTS[task]}, batch of {members} (ballast on), "
+                          f"best of {args.rounds}:", row)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ For each task at the paper's batch and network sizes it measures env steps
 per second (the Teacher's steps; the full loop also steps a Student) of
 
   (a) our plain TRPO                      (``method="trpo"``)
+  (a') the same without its ballast twin  (a lone interactive run)
   (b) our full Teacher-Student loop       (``method="ours"``)
   (c) sb3-contrib's TRPO at its fastest for the same work: 8 environments in
       a DummyVecEnv, n_steps * 8 = the same batch, the same policy and value
@@ -42,7 +43,7 @@ import torch
 import surprise_lib  # noqa: F401
 from surprise_lib.engine import rollout
 from surprise_lib.engine.sampler import StackedSampler
-from surprise_lib.engine.teaching import TeachingConfig, run
+from surprise_lib.engine.teaching import TeachingConfig, run_batch
 from surprise_lib.envs import CARTPOLE, HALFCHEETAH, MOUNTAINCAR
 
 TASKS = {"mountaincar": MOUNTAINCAR, "cartpole": CARTPOLE, "halfcheetah": HALFCHEETAH}
@@ -52,8 +53,9 @@ def config(task: str, method: str, epochs: int) -> TeachingConfig:
     return TeachingConfig(experiment=task, method=method, epochs=epochs)
 
 
-def ours(task: str, method: str, epochs: int) -> tuple[float, float]:
-    """Steps per second of ``run`` (after one warm-up epoch) and MuJoCo's share."""
+def ours(task: str, method: str, epochs: int, ballast: bool = True) -> tuple[float, float]:
+    """Steps per second of ``run`` (after one warm-up epoch) and MuJoCo's share;
+    ``ballast=False``: a lone run without its ballast twin (an interactive run)."""
     env_time = [0.0]
     original_step = StackedSampler.collect
 
@@ -75,7 +77,7 @@ def ours(task: str, method: str, epochs: int) -> tuple[float, float]:
 
     StackedSampler.collect = timed_collect
     try:
-        history = run(config(task, method, epochs + 1), progress=False)
+        history = run_batch([config(task, method, epochs + 1)], progress=False, ballast=ballast)[0]
     finally:
         StackedSampler.collect = original_step
     steps = history.teacher_env_steps.iloc[-1] - history.teacher_env_steps.iloc[0]
@@ -159,11 +161,13 @@ def main() -> None:
     for task in args.tasks:
         epochs = max(2, args.epochs // 4) if task == "halfcheetah" else args.epochs
         a, mujoco_share = ours(task, "trpo", epochs)
+        a_lone, _ = ours(task, "trpo", epochs, ballast=False)
         b, loop_share = ours(task, "ours", epochs)
         c = sb3(task, epochs)
         d_single, d_batched = raw(task, 20_000)
-        results[task] = dict(a=a, b=b, c=c, d_single=d_single, d_batched=d_batched,
-                             a_over_c=a / c, b_over_c=b / c, mujoco_share=mujoco_share,
+        results[task] = dict(a=a, a_lone=a_lone, b=b, c=c, d_single=d_single,
+                             d_batched=d_batched, a_over_c=a / c, a_lone_over_c=a_lone / c,
+                             b_over_c=b / c, mujoco_share=mujoco_share,
                              loop_share=loop_share)  # fmt: skip
         if args.memory:
             fill = 25 if task == "halfcheetah" else 110  # enough epochs to fill a 100k replay
@@ -178,11 +182,13 @@ def main() -> None:
     print(header)
     rows = [
         ("(a) our TRPO", "a"),
+        ("(a') our TRPO, ballast off", "a_lone"),
         ("(b) our Teacher-Student loop", "b"),
         ("(c) sb3-contrib TRPO, 8 envs", "c"),
         ("(d) raw env, one gymnasium env", "d_single"),
         ("(d) raw env, our batched env", "d_batched"),
         ("(a)/(c)", "a_over_c"),
+        ("(a')/(c)", "a_lone_over_c"),
         ("(b)/(c)", "b_over_c"),
         ("share of (a) inside env.step", "mujoco_share"),
         ("share of (b) inside env.step", "loop_share"),

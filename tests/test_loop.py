@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import engine_reference as ref
 import numpy as np
 import pandas as pd
@@ -217,9 +219,13 @@ def test_run_is_a_batch_of_one():
 
 @pytest.mark.parametrize("per_member", [(1,), (2,), (3,), (6,), (17,), (4, 4), (2, 8)])
 def test_member_adam_steps_every_member_as_in_a_batch_of_one(per_member):
-    # A batch of one: the member and its ballast twin, stepped by torch's fused Adam.
+    # Every member of a batch of 37 is stepped as torch's fused Adam steps it in a
+    # tensor of its own, its numbers padded with zeros to a multiple of 16 (the
+    # layout in which no number falls in the kernel's scalar tail).
     torch.manual_seed(3)
     members, steps = 37, 6
+    k = math.prod(per_member)
+    pad = -k % 16
     start = torch.randn(members, *per_member)
     grads = [torch.randn(members, *per_member) * 10.0**-i for i in range(steps)]
     stacked = torch.nn.Parameter(start.clone())
@@ -228,16 +234,20 @@ def test_member_adam_steps_every_member_as_in_a_batch_of_one(per_member):
         stacked.grad = g.clone()
         optimizer.step()
     moments = optimizer.state_dict()["state"][0]
+
+    def padded(t: torch.Tensor) -> torch.Tensor:
+        return torch.cat([t.flatten(), torch.zeros(pad)])
+
     for m in range(members):
-        alone = torch.nn.Parameter(torch.stack([start[m], torch.zeros(per_member)]))
+        alone = torch.nn.Parameter(padded(start[m]))
         reference = torch.optim.Adam([alone], lr=1e-2, fused=True)
         for g in grads:
-            alone.grad = torch.stack([g[m], torch.zeros(per_member)])
+            alone.grad = padded(g[m])
             reference.step()
         expected = reference.state_dict()["state"][0]
-        assert torch.equal(stacked[m], alone[0]), f"member {m}"
+        assert torch.equal(stacked[m].flatten(), alone[:k]), f"member {m}"
         for key in ("exp_avg", "exp_avg_sq"):
-            assert torch.equal(moments[key][m], expected[key][0]), f"member {m}'s {key}"
+            assert torch.equal(moments[key][m].flatten(), expected[key][:k]), f"member {m}'s {key}"
         assert moments["step"].dtype == expected["step"].dtype
         assert moments["step"] == expected["step"] == steps
 

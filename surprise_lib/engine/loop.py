@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from surprise_lib.core import checks
+from surprise_lib.core import allocator, checks
 from surprise_lib.engine.config import TeachingConfig
 from surprise_lib.engine.learners import stack_field, update_learners
 from surprise_lib.engine.members import (
@@ -72,6 +72,7 @@ class BatchLoop:
         check_batchable(configs)
         if not isinstance(ballast, bool):
             raise TypeError(f"ballast must be True or False, got {ballast!r}")
+        allocator.reuse_freed_memory()
         self.configs = list(configs)
         self.ballast = ballast
         cfg = configs[0]

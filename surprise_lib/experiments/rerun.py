@@ -16,6 +16,7 @@ automatically: the error prints the commands that do it by hand.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import json
@@ -24,6 +25,7 @@ import shlex
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -279,14 +281,29 @@ def remake_at(run: Run, commit: str, epochs: int, log=print) -> pd.DataFrame:
         except (RerunError, ResultsError) as err:
             raise RerunError(f"{run.path} is re-made with its whole batch, but {err}") from None
         how = f"with its whole batch of {len(run.members)} (batched before {FIXED})"
-    with tempfile.TemporaryDirectory(prefix="surprise-rerun-") as tmp:
-        tree, out = Path(tmp) / "code", Path(tmp) / "history.csv"
-        log(f"re-making {_plural(epochs)} at {commit[:7]} in a worktree ({tree}), {how}")
+    log(f"re-making {_plural(epochs)} at {commit[:7]} in a worktree, {how}")
+    with code_at(commit, log) as tree:
+        return _run_snippet(run, tree, tree.parent / "history.csv", epochs, whole, log)
+
+
+@contextlib.contextmanager
+def code_at(commit: str, log=print) -> Iterator[Path]:
+    """The library's code (:data:`CODE_PATHS`) at ``commit``, checked out in a
+    temporary detached git worktree of this repository and removed afterwards;
+    yields the worktree's folder (put it first on ``PYTHONPATH``)."""
+    with tempfile.TemporaryDirectory(prefix="surprise-code-") as tmp:
+        tree = Path(tmp) / "code"
         added = _git("worktree", "add", "--detach", "--no-checkout", str(tree), commit)
         if added.returncode:
             raise RerunError(f"git worktree add {commit} failed: {added.stderr.strip()}")
         try:
-            return _run_snippet(run, tree, out, epochs, whole, log)
+            checkout = subprocess.run(
+                ["git", "-C", str(tree), "checkout", commit, "--", *CODE_PATHS],
+                capture_output=True, text=True,
+            )  # fmt: skip
+            if checkout.returncode:
+                raise RerunError(f"checking out {commit} failed: {checkout.stderr.strip()}")
+            yield tree
         finally:
             removed = _git("worktree", "remove", "--force", str(tree))
             if removed.returncode:
@@ -295,12 +312,6 @@ def remake_at(run: Run, commit: str, epochs: int, log=print) -> pd.DataFrame:
 
 def _run_snippet(run: Run, tree: Path, out: Path, epochs: int, whole: bool, log) -> pd.DataFrame:
     commit = run.manifest["git_commit"]
-    checkout = subprocess.run(
-        ["git", "-C", str(tree), "checkout", commit, "--", *CODE_PATHS],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    if checkout.returncode:
-        raise RerunError(f"checking out {commit} failed: {checkout.stderr.strip()}")
     path = os.pathsep.join(p for p in (str(tree), os.environ.get("PYTHONPATH")) if p)
     made = subprocess.run(
         [sys.executable, "-c", SNIPPET, *_snippet_args(run, out, epochs, whole)],

@@ -6,7 +6,8 @@ tensors and multiplying with :func:`torch.baddbmm` pays it once (the way
 model-based RL trains its model ensembles). Autograd differentiates the
 stack as a whole; since a member's output depends on its own slice only,
 every gradient, and every elementwise optimiser step such as Adam's, stays
-per member.
+per member. (TRPO's Fisher products and the value fit take the same
+gradients by hand, :mod:`surprise_lib.learning.jacobian`.)
 
 Bit for bit: with one torch thread, a member's outputs and gradients through
 ``baddbmm`` are the same in any slot of any batch of two or more members (a
@@ -19,9 +20,8 @@ has two or more members beside it and never holds a tensor's last elements,
 so a run trained alone equals the same run trained beside others. That
 holds where the ballast's share of a tensor covers its scalar tail; Adam's
 fused kernel, whose tail is up to 15 numbers, meets tensors with one to six
-numbers per member (output biases, log-stds), which
-:class:`MemberAdam` therefore steps member by
-member, each laid out as in a batch of one.
+numbers per member (output biases, log-stds), which :class:`MemberAdam`
+therefore steps in a copy padded to whole vector blocks.
 
 - :class:`StackedMLP`, an MLP per member, built from M ``nn.Sequential``s;
 - :class:`StackedPolicy`, M Gaussian or categorical policies of
@@ -47,14 +47,15 @@ from surprise_lib.learning.policies import CategoricalPolicy, GaussianPolicy, Va
 class _Tanh(torch.autograd.Function):
     """tanh, computed as ``2 sigmoid(2x) - 1``, with derivatives ``1 - tanh^2``."""
 
+    # The forward takes ``ctx`` itself rather than a ``setup_context``: torch
+    # binds a setup_context Function's arguments with ``inspect.signature`` on
+    # every call, which cost 2 % of an epoch.
     @staticmethod
-    def forward(x: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(2 * x).mul_(2).sub_(1)
-
-    @staticmethod
-    def setup_context(ctx, inputs, output) -> None:
-        ctx.save_for_backward(output)
-        ctx.save_for_forward(output)
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        y = torch.sigmoid(2 * x).mul_(2).sub_(1)
+        ctx.save_for_backward(y)
+        ctx.save_for_forward(y)
+        return y
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
@@ -75,15 +76,57 @@ def tanh(x: torch.Tensor) -> torch.Tensor:
     on a million floats), and the tanh layers are a large part of a TRPO
     step. The result differs from ``torch.tanh`` by at most about 2e-7; the
     derivatives (reverse and forward mode) are torch's own ``1 - tanh^2``.
+    Where no gradient is recorded it skips the Function's bookkeeping (a
+    forward-mode tangent then follows torch's own derivatives of the same
+    operations).
     """
+    if not (torch.is_grad_enabled() and x.requires_grad):
+        return torch.sigmoid(2 * x).mul_(2).sub_(1)
     return _Tanh.apply(x)
 
 
 ACTIVATIONS = {nn.Tanh: tanh, nn.ReLU: torch.relu}
 
 
+def weight_grad(grad: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``grad (M, N, out)^T @ x (M, N, in)`` -> (M, out, in): the gradient of a
+    stacked linear layer's weights, multiplied with the narrower of its two
+    sides first.
+
+    Both orders give the same matrix, but CPU GEMM kernels handle a product
+    whose result has a narrow first dimension far better: with one thread a
+    value head's (128, 1) weight gradient over 64 rows of 17 members took 254
+    microseconds as ``x^T grad`` and 32 as ``(grad^T x)``, and a policy's first
+    layer (two inputs) over 1,000 rows 5.2 ms against 0.5 ms the other way
+    round."""
+    if grad.shape[2] <= x.shape[2]:
+        return torch.bmm(grad.transpose(1, 2), x)
+    return torch.bmm(x.transpose(1, 2), grad).transpose(1, 2).contiguous()
+
+
+class _StackedLinear(torch.autograd.Function):
+    """``x @ weight^T + bias`` for stacked layers, its weight gradient by :func:`weight_grad`."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x, weight)
+        return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        x, weight = ctx.saved_tensors
+        needs_x, needs_weight, needs_bias = ctx.needs_input_grad
+        return (
+            torch.bmm(grad, weight) if needs_x else None,
+            weight_grad(grad, x) if needs_weight else None,
+            grad.sum(dim=1) if needs_bias else None,
+        )
+
+
 def stacked_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
     """``x (M, N, in) @ weight (M, out, in)^T + bias (M, out)`` -> (M, N, out)."""
+    if torch.is_grad_enabled() and (weight.requires_grad or bias.requires_grad or x.requires_grad):
+        return _StackedLinear.apply(x, weight, bias)
     return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
 
 
@@ -127,13 +170,16 @@ class StackedMLP(nn.Module):
     def members(self) -> int:
         return self.weights[0].shape[0]
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(M, N, in) -> (M, N, out)."""
+    def forward(self, x: torch.Tensor, record: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """(M, N, in) -> (M, N, out); each hidden layer's activations are
+        appended to ``record`` if it is given."""
         last = len(self.weights) - 1
         for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = stacked_linear(x, weight, bias)
             if i < last or self.activate_last:
                 x = self.activation(x)
+                if record is not None and i < last:
+                    record.append(x)
         return x
 
     @torch.no_grad()
@@ -165,10 +211,13 @@ class StackedPolicy(nn.Module):
             self.net = StackedMLP([p.mean_net for p in members])
             self.log_std = nn.Parameter(torch.stack([p.log_std.detach() for p in members]))
 
-    def forward(self, obs: torch.Tensor, raw: bool = False) -> Distribution | tuple:
+    def forward(
+        self, obs: torch.Tensor, raw: bool = False, record: list[torch.Tensor] | None = None
+    ) -> Distribution | tuple:
         """The distribution at ``obs``; with ``raw``, its parameters instead, as
-        a tuple of tensors (:meth:`distribution` turns them into the distribution)."""
-        out = self.net(obs)
+        a tuple of tensors (:meth:`distribution` turns them into the distribution).
+        ``record`` collects the hidden activations (:meth:`StackedMLP.forward`)."""
+        out = self.net(obs, record=record)
         if self.discrete:
             parameters = (out,)
         else:
@@ -244,7 +293,7 @@ _WHOLE_BLOCKS = 16
 
 class MemberAdam(torch.optim.Adam):
     """``torch.optim.Adam(params, lr=lr, fused=True)`` for stacked parameters,
-    each member's step taken exactly as in a batch of one.
+    each member's step taken the same way in a batch of any size.
 
     The fused kernel updates a tensor's elements in vector blocks, and the
     last ``numel % width`` of them (``width`` 8 floats with AVX2, 16 with
@@ -252,20 +301,18 @@ class MemberAdam(torch.optim.Adam):
     The ballast owns that tail only when it holds at least ``width - 1``
     numbers of the tensor; a value head's bias holds one per member, a
     policy's output bias or log-std one to three (six on HalfCheetah). There
-    which members fall in the tail depends on the batch's size and on the
-    member's slot: with AVX2 a value head's bias took the scalar path in a
-    run alone (2 numbers with its ballast, both in the tail) but the vector
-    path in slots 0-15 of a batch of 20 (21 numbers), and the occasional
-    1-ulp differences this makes grow into different histories within epochs.
+    which members fall in the tail would depend on the batch's size and on
+    the member's slot, and the occasional 1-ulp differences this makes grow
+    into different histories within epochs.
 
     So a parameter whose members hold ``k`` numbers, ``k`` not a multiple of
-    16, is stepped one member at a time, each in a tensor of its own laid out
-    as in a batch of one (its ``k`` numbers, then ``k`` zeros where the
-    ballast's would be; the kernel is elementwise, so only their count
-    matters), and copied back. Any other parameter has no tail in either
-    layout and is stepped whole, as before. With one torch thread (as
-    :mod:`surprise_lib.learning.stacked` requires) every member's arithmetic is thus
-    its run alone's, and a batch of one keeps its bits.
+    16, is stepped in a padded copy: each member's ``k`` numbers followed by
+    zeros up to the next multiple of 16, so that every number of every member
+    takes the vector path, in every batch (the kernel is elementwise; the
+    padding's zeros stay zero). The copy is stepped in one call and copied
+    back. Any other parameter has no tail and is stepped whole. With one
+    torch thread (as :mod:`surprise_lib.learning.stacked` requires) every
+    member's arithmetic is thus the same alone and in a batch.
 
     The state (``step``, ``exp_avg``, ``exp_avg_sq``) and ``state_dict`` are
     those of ``torch.optim.Adam(..., fused=True)``: either loads the other's.
@@ -284,8 +331,7 @@ class MemberAdam(torch.optim.Adam):
             self._step_group(group)
 
     def _step_group(self, group: dict) -> None:
-        params, grads, exp_avgs, exp_avg_sqs, steps, twins = [], [], [], [], [], []
-        counts = []
+        params, grads, exp_avgs, exp_avg_sqs, steps, padded = [], [], [], [], [], []
         for p in group["params"]:
             if p.grad is None:
                 continue
@@ -294,30 +340,28 @@ class MemberAdam(torch.optim.Adam):
                 state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
                 state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
                 state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-            counts.append(state["step"])
+            steps.append(state["step"])
             tensors = (p, p.grad, state["exp_avg"], state["exp_avg_sq"])
             members, k = p.shape[0], p[0].numel()
-            if k % _WHOLE_BLOCKS == 0:
-                for into, t in zip((params, grads, exp_avgs, exp_avg_sqs), tensors, strict=True):
-                    into.append(t)
-                steps.append(state["step"])
-                continue
-            alone = [
-                torch.cat([t.reshape(members, k), t.new_zeros(members, k)], dim=1) for t in tensors
-            ]
-            for into, t in zip((params, grads, exp_avgs, exp_avg_sqs), alone, strict=True):
-                into.extend(t.unbind(0))
-            steps.extend([state["step"]] * members)  # the kernel only reads it
-            twins.append((tensors, alone, k))
+            if k % _WHOLE_BLOCKS:
+                pad = _WHOLE_BLOCKS - k % _WHOLE_BLOCKS
+                copies = tuple(
+                    torch.cat([t.reshape(members, k), t.new_zeros(members, pad)], dim=1)
+                    for t in tensors
+                )
+                padded.append((tensors, copies, k))
+                tensors = copies
+            for into, t in zip((params, grads, exp_avgs, exp_avg_sqs), tensors, strict=True):
+                into.append(t)
         if not params:
             return
-        torch._foreach_add_(counts, 1)  # as torch.optim.Adam counts a fused group's steps
+        torch._foreach_add_(steps, 1)  # as torch.optim.Adam counts a fused group's steps
         beta1, beta2 = group["betas"]
         torch._fused_adam_(
             params, grads, exp_avgs, exp_avg_sqs, [], steps,
             amsgrad=False, lr=group["lr"], beta1=beta1, beta2=beta2,
             weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,
         )  # fmt: skip
-        for (p, _, exp_avg, exp_avg_sq), (p_alone, _, avg_alone, sq_alone), k in twins:
-            for t, t_alone in ((p, p_alone), (exp_avg, avg_alone), (exp_avg_sq, sq_alone)):
-                t.view(t.shape[0], k).copy_(t_alone[:, :k])
+        for (p, _, exp_avg, exp_avg_sq), (p_pad, _, avg_pad, sq_pad), k in padded:
+            for t, t_pad in ((p, p_pad), (exp_avg, avg_pad), (exp_avg_sq, sq_pad)):
+                t.view(t.shape[0], k).copy_(t_pad[:, :k])

@@ -30,6 +30,7 @@ from torch.distributions import kl_divergence
 
 from surprise_lib.core import checks
 from surprise_lib.core.settings import Settings, setting
+from surprise_lib.learning.jacobian import LinearisedMLP
 from surprise_lib.learning.stacked import (
     StackedPolicy,
     flat_grad,
@@ -89,36 +90,60 @@ def conjugate_gradients(
 
 
 def fisher_product(
-    policy: StackedPolicy, obs: torch.Tensor, old_raw: tuple[torch.Tensor, ...], cg_damping: float
+    policy: StackedPolicy,
+    obs: torch.Tensor,
+    old_raw: tuple[torch.Tensor, ...],
+    cg_damping: float,
+    hidden: list[torch.Tensor] | None = None,
 ):
     """``v (M, P) -> (F + cg_damping I) v``, with ``F`` each member's Fisher matrix
-    of its mean KL at the current policy (``old_raw``: its distribution parameters).
+    of its mean KL at the current policy (``old_raw``: its distribution
+    parameters at ``obs``; ``hidden``: the policy network's hidden activations
+    there, if a forward pass recorded them).
 
     At the old policy the KL's Hessian is ``J^T H J``: ``J`` the Jacobian of the
     distribution parameters with respect to the weights, ``H`` the KL's Hessian
-    in those parameters. Each product takes ``J v`` by forward-mode
-    differentiation, ``H`` by double backward on the small output tensor
-    alone, and ``J^T`` by one reverse pass: about half the work of double
-    backward through the whole network, for the same matrix.
+    in those parameters, which is known in closed form at the old policy:
+
+    - a Gaussian's mean ``mu`` with standard deviation ``sigma``: ``1 / sigma^2``
+      per action dimension; its log-standard deviation (one per dimension,
+      shared by every state): ``2``; no cross term;
+    - a categorical's logits with probabilities ``p``: ``diag(p) - p p^T``;
+
+    each divided by N for the mean over the N states. ``J v`` and ``J^T u``
+    are taken by hand (:class:`~surprise_lib.learning.jacobian.LinearisedMLP`)
+    from one forward pass's activations, so that a product costs four matrix
+    products per hidden layer and no second forward pass.
     """
+    net = policy.net
+    linear = LinearisedMLP(net, obs, hidden)
+    n = obs.shape[1]
     names = [name for name, _ in policy.named_parameters()]
-    params = tuple(p.detach() for _, p in policy.named_parameters())
+    params = tuple(p for _, p in policy.named_parameters())
+    layers = len(net.weights)
+    if policy.discrete:
+        probs = torch.softmax(old_raw[0], dim=-1)
 
-    def raw(*weights: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        named = dict(zip(names, weights, strict=True))
-        return torch.func.functional_call(policy, named, (obs,), {"raw": True})
+        def curvature(u: torch.Tensor) -> torch.Tensor:
+            pu = probs * u
+            return (pu - probs * pu.sum(dim=-1, keepdim=True)) / n
+    else:
+        precision = torch.exp(-2 * old_raw[1][:, :1]) / n  # (M, 1, act_dim)
 
-    _, pullback = torch.func.vjp(raw, *params)
-    at = tuple(part.detach().requires_grad_() for part in old_raw)
-    kl = kl_divergence(policy.distribution(old_raw), policy.distribution(at)).mean(dim=1)
-    grad_kl = torch.autograd.grad(kl.sum(), at, create_graph=True)
+        def curvature(u: torch.Tensor) -> torch.Tensor:
+            return u * precision
 
     def product(v: torch.Tensor) -> torch.Tensor:
-        _, jv = torch.func.jvp(raw, params, split_flat(params, v))
-        terms = sum((g * t).sum() for g, t in zip(grad_kl, jv, strict=True))
-        hjv = torch.autograd.grad(terms, at, retain_graph=True)
-        back = pullback(tuple(h.contiguous() for h in hjv))
-        return torch.cat([b.reshape(b.shape[0], -1) for b in back], dim=1) + cg_damping * v
+        parts = dict(zip(names, split_flat(params, v), strict=True))
+        d_weights = [parts[f"net.weights.{i}"] for i in range(layers)]
+        d_biases = [parts[f"net.biases.{i}"] for i in range(layers)]
+        g_weights, g_biases = linear.vjp(curvature(linear.jvp(d_weights, d_biases)))
+        grads = {f"net.weights.{i}": g for i, g in enumerate(g_weights)}
+        grads.update({f"net.biases.{i}": g for i, g in enumerate(g_biases)})
+        if not policy.discrete:
+            grads["log_std"] = 2 * parts["log_std"]
+        flat = torch.cat([grads[name].reshape(v.shape[0], -1) for name in names], dim=1)
+        return flat + cg_damping * v
 
     return product
 
@@ -138,14 +163,16 @@ def trpo_steps(
     """
     s = settings
     params = list(policy.parameters())
+    hidden: list[torch.Tensor] = []
+    raw = policy(obs, raw=True, record=hidden)
+    old_raw = tuple(part.detach() for part in raw)
     with torch.no_grad():
-        old_raw = policy(obs, raw=True)
         old_dist = policy.distribution(old_raw)
         old_logp = old_dist.log_prob(act)
-    dist = policy(obs)
-    objective = (torch.exp(dist.log_prob(act) - old_logp) * advantages).mean(dim=1)
+    logp = policy.distribution(raw).log_prob(act)
+    objective = (torch.exp(logp - old_logp) * advantages).mean(dim=1)
     grad = flat_grad(objective.sum(), params)
-    fisher = fisher_product(policy, obs, old_raw, s.cg_damping)
+    fisher = fisher_product(policy, obs, old_raw, s.cg_damping, hidden)
     direction = conjugate_gradients(fisher, grad, cg_iterations=s.cg_iterations)
     curvature = (direction * fisher(direction)).sum(dim=1)
     before = objective.detach()

@@ -25,6 +25,8 @@ import torch
 
 from surprise_lib.core import checks
 from surprise_lib.core.settings import Settings, setting
+from surprise_lib.learning.jacobian import LinearisedMLP
+from surprise_lib.learning.stacked import StackedValue
 
 
 def gae(
@@ -96,7 +98,7 @@ class ValueSettings(Settings):
 
 
 def fit_values(
-    value_fn: torch.nn.Module,
+    value_fn: StackedValue,
     optimizer: torch.optim.Optimizer,
     obs: torch.Tensor,
     returns: torch.Tensor,
@@ -104,17 +106,31 @@ def fit_values(
     generators: Sequence[torch.Generator],
 ) -> torch.Tensor:
     """Regress ``value_fn(obs)`` (M, N) on ``returns`` (M, N) by minibatch Adam;
-    returns each member's mean squared error over its last pass, (M,)."""
-    last_pass = torch.zeros(obs.shape[0])
-    for _ in range(settings.passes):
-        last_pass = torch.zeros(obs.shape[0])
+    returns each member's mean squared error over its last pass, (M,).
+
+    Each step's gradient is taken by hand, without autograd: one forward pass
+    that keeps the hidden activations, then the backward pass of the mean
+    squared error ``(2 / n) (V - y)`` through
+    :meth:`~surprise_lib.learning.jacobian.LinearisedMLP.vjp`. A value fit is
+    hundreds of small steps (on HalfCheetah 10 passes over 5,000 rows, 64 at
+    a time: 790 per epoch), and in steps this small building and walking
+    autograd's graph is a large part of each one."""
+    net = value_fn.net
+    weights, biases = list(net.weights), list(net.biases)
+    squared = torch.zeros(obs.shape[0])  # summed over the last pass
+    for k in range(settings.passes):
         batches = member_minibatches(
             obs, returns, size=settings.minibatch_size, generators=generators
         )
         for x, y in batches:
-            loss = (value_fn(x) - y).square().mean(dim=1)
-            optimizer.zero_grad(set_to_none=True)
-            loss.sum().backward()
+            hidden: list[torch.Tensor] = []
+            with torch.no_grad():
+                residual = net(x, record=hidden).squeeze(-1) - y
+                if k == settings.passes - 1:
+                    squared += residual.square().sum(dim=1)
+                cotangent = residual.mul_(2 / x.shape[1]).unsqueeze(-1)
+                d_weights, d_biases = LinearisedMLP(net, x, hidden).vjp(cotangent)
+            for p, g in zip(weights + biases, d_weights + d_biases, strict=True):
+                p.grad = g
             optimizer.step()
-            last_pass += loss.detach() * x.shape[1]
-    return last_pass / obs.shape[1]
+    return squared / obs.shape[1]
