@@ -1,14 +1,18 @@
 """How far a batched epoch is from what this CPU can do: its floor and its share of it.
 
 The floor of an epoch is its matrix arithmetic at the rate this core
-multiplies the epoch's own largest shape, plus the physics of the epoch's
+multiplies the epoch's own shapes, plus the physics of the epoch's
 environment steps:
 
 - the epoch's GFLOP come from torch's profiler (``with_flops=True``), which
   counts the matrix products (``mm``, ``addmm``, ``bmm``, ``baddbmm``) of
-  one whole epoch;
-- the GEMM rate is ``torch.baddbmm`` timed at the shape that holds most of
-  those FLOPs;
+  one whole epoch, shape by shape;
+- the GEMM rate is ``torch.baddbmm`` timed at each shape that holds at least
+  :data:`SHAPE_SHARE` of those FLOPs. Two floors are printed: "floor s" puts
+  every FLOP at the rate of the shape that holds most of them (the largest,
+  fastest one: a floor no epoch of smaller shapes can reach), and "floor s,
+  each shape" puts each shape's FLOPs at that shape's own rate (the rest at
+  the largest shape's);
 - the physics is MuJoCo's ``mj_step`` timed on the task's own model, times
   the epoch's steps (HalfCheetah only; the classic tasks' physics is a few
   numpy operations per step and is left in the "rest").
@@ -61,6 +65,7 @@ EXPERIMENTS = {
 REPO = Path(__file__).resolve().parents[1]
 MEMBERS = {"mountaincar": 16, "cartpole": 16, "halfcheetah": 4}
 PRODUCTS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+SHAPE_SHARE = 0.002  # a shape with less of the epoch's FLOPs is not timed on its own
 # The epoch's phases: functions the loop calls, by the module attribute it calls.
 PHASES = {
     "TRPO": (learners, "trpo_steps"),
@@ -104,18 +109,26 @@ def phases(table: dict[str, float]):
             setattr(owner, attr, saved[name])
 
 
-def profiled_flops(loop: BatchLoop) -> tuple[float, tuple[int, ...]]:
-    """One epoch's FLOPs of matrix products and the (b, m, k, n) shape that holds most."""
+def profiled_flops(loop: BatchLoop) -> dict[tuple[int, int, int, int], float]:
+    """One epoch's FLOPs of matrix products by (b, m, k, n) shape."""
     with profile(activities=[ProfilerActivity.CPU], with_flops=True, record_shapes=True) as prof:
         loop.epoch()
     by_shape: dict[tuple, float] = defaultdict(float)
-    total = 0.0
     for event in prof.key_averages(group_by_input_shape=True):
         if event.key in PRODUCTS and event.flops:
-            total += event.flops
-            by_shape[(event.key, str(event.input_shapes))] += event.flops
-    key, shapes = max(by_shape, key=by_shape.get)
-    return total, gemm_shape(key, ast.literal_eval(shapes))
+            by_shape[gemm_shape(event.key, ast.literal_eval(str(event.input_shapes)))] += (
+                event.flops
+            )
+    return dict(by_shape)
+
+
+def floors(by_shape: dict, rates: dict, physics: float) -> tuple[float, float]:
+    """(floor at the largest shape's rate, floor at each shape's own rate), in
+    seconds: ``by_shape`` FLOPs and ``rates`` FLOP/s keyed alike (as strings)."""
+    largest = max(by_shape, key=by_shape.get)
+    total = sum(by_shape.values())
+    each = sum(f / rates.get(shape, rates[largest]) for shape, f in by_shape.items())
+    return total / rates[largest] + physics, each + physics
 
 
 def gemm_shape(op: str, shapes: list) -> tuple[int, int, int, int]:
@@ -165,11 +178,16 @@ def measure(task: str, members: int, rounds: int) -> dict[str, float]:
     torch.set_num_threads(1)
     loop = loop_of(task, members)
     loop.epoch()  # warm-up: the first fit of a model, the first Student
-    flops, shape = profiled_flops(loop)
-    best_epoch, best_rate = float("inf"), 0.0
+    by_shape = profiled_flops(loop)
+    flops = sum(by_shape.values())
+    shape = max(by_shape, key=by_shape.get)
+    timed = [s for s, f in by_shape.items() if f >= SHAPE_SHARE * flops]
+    rates: dict[tuple, float] = defaultdict(float)
+    best_epoch = float("inf")
     table: dict[str, float] = defaultdict(float)
     for _ in range(rounds):
-        best_rate = max(best_rate, gemm_rate(shape))
+        for s in timed:  # short timings at the small shapes, as often as the epochs
+            rates[s] = max(rates[s], gemm_rate(s, 0.3 if s == shape else 0.05))
         table.clear()
         with phases(table):
             start = time.perf_counter()
@@ -178,15 +196,22 @@ def measure(task: str, members: int, rounds: int) -> dict[str, float]:
         if elapsed < best_epoch:
             best_epoch, best_phases = elapsed, dict(table)
     physics = physics_seconds(loop)
-    floor = flops / best_rate + physics
+    shape_gflop = {str(s): f / 1e9 for s, f in by_shape.items()}
+    shape_rates = {str(s): r / 1e9 for s, r in rates.items()}
+    floor, floor_each = floors(shape_gflop, shape_rates, physics)
     row = {
         "epoch s/member": best_epoch / members,
         "GFLOP/epoch": flops / 1e9,
-        "GEMM GFLOP/s": best_rate / 1e9,
+        "GEMM GFLOP/s": rates[shape] / 1e9,
         "GEMM shape": shape,
+        "shapes timed": len(timed),
         "physics s": physics,
         "floor s": floor,
         "at the floor": floor / best_epoch,
+        "floor s, each shape": floor_each,
+        "at the floor, each shape": floor_each / best_epoch,
+        "shape GFLOP": shape_gflop,
+        "shape GFLOP/s": shape_rates,
     }
     row.update({f"{name} share": best_phases.get(name, 0.0) / best_epoch for name in PHASES})
     return row
@@ -194,13 +219,18 @@ def measure(task: str, members: int, rounds: int) -> dict[str, float]:
 
 def print_row(title: str, row: dict) -> None:
     print(title)
-    for name, value in row.items():
-        print(f"  {name:<22} {formatted(name, value)}")
-    print(f"  {'other (Python, GAE)':<22} {100 * rest(row):.0f} %")
+    for name, value in shown(row).items():
+        print(f"  {name:<26} {formatted(name, value)}")
+    print(f"  {'other (Python, GAE)':<26} {100 * rest(row):.0f} %")
+
+
+def shown(row: dict) -> dict:
+    """The row without its per-shape tables (kept for :func:`shared_limits`)."""
+    return {k: v for k, v in row.items() if not k.startswith("shape ")}
 
 
 def formatted(name: str, value) -> str:
-    if name.endswith("share") or name == "at the floor":
+    if name.endswith("share") or name.startswith("at the floor"):
         return f"{100 * value:.0f} %"
     return f"{value:.3g}" if isinstance(value, float) else str(value)
 
@@ -225,14 +255,17 @@ def shared_limits(best: dict[str, dict], every: list[dict], members: int) -> Non
     two engines step the same environments), and recompute their floors."""
     rates: dict[str, float] = defaultdict(float)
     for row in every:
-        shape = str(row["GEMM shape"])
-        rates[shape] = max(rates[shape], row["GEMM GFLOP/s"])
+        for shape, rate in row["shape GFLOP/s"].items():
+            rates[shape] = max(rates[shape], rate)
     physics = min(row["physics s"] for row in every)
     for row in best.values():
-        row["GEMM GFLOP/s"] = rates[str(row["GEMM shape"])]
+        row["GEMM GFLOP/s"] = rates[str(tuple(row["GEMM shape"]))]
         row["physics s"] = physics
-        row["floor s"] = row["GFLOP/epoch"] / row["GEMM GFLOP/s"] + physics
-        row["at the floor"] = row["floor s"] / (row["epoch s/member"] * members)
+        mine = {s: rates[s] for s in row["shape GFLOP/s"]}
+        row["floor s"], row["floor s, each shape"] = floors(row["shape GFLOP"], mine, physics)
+        epoch = row["epoch s/member"] * members
+        row["at the floor"] = row["floor s"] / epoch
+        row["at the floor, each shape"] = row["floor s, each shape"] / epoch
 
 
 def side_by_side(task: str, members: int, rounds: int, before: str, tree: Path) -> None:
@@ -244,11 +277,11 @@ def side_by_side(task: str, members: int, rounds: int, before: str, tree: Path) 
     best = {k: min(v, key=lambda r: r["epoch s/member"]) for k, v in rows.items()}
     shared_limits(best, [row for v in rows.values() for row in v], members)
     print(f"{EXPERIMENTS[task]}, batch of {members}, best of {rounds} alternate rounds:")
-    print(f"  {'':<22} {'before (' + before[:7] + ')':>18} {'now':>10}")
-    for name in best["now"]:
+    print(f"  {'':<26} {'before (' + before[:7] + ')':>18} {'now':>10}")
+    for name in shown(best["now"]):
         old, new = best["before"].get(name, ""), best["now"][name]
-        print(f"  {name:<22} {formatted(name, old):>18} {formatted(name, new):>10}")
-    print(f"  {'other (Python, GAE)':<22} {100 * rest(best['before']):>16.0f} % "
+        print(f"  {name:<26} {formatted(name, old):>18} {formatted(name, new):>10}")
+    print(f"  {'other (Python, GAE)':<26} {100 * rest(best['before']):>16.0f} % "
           f"{100 * rest(best['now']):>8.0f} %")  # fmt: skip
     speedup = best["before"]["epoch s/member"] / best["now"]["epoch s/member"]
     print(f"  speed-up per member-epoch: {speedup:.2f}x")

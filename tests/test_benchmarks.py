@@ -45,3 +45,13 @@ def test_the_floor_counts_mujocos_physics_on_halfcheetah_only() -> None:
     floor = _load("floor")
     assert floor.physics_seconds(floor.loop_of("mountaincar", 1)) == 0.0
     assert floor.physics_seconds(floor.loop_of("halfcheetah", 1)) > 0.0
+
+
+def test_the_floor_at_each_shape_takes_each_shapes_own_rate() -> None:
+    floor = _load("floor")
+    gflop = {"(1, 8, 8, 8)": 2.0, "(4, 512, 128, 128)": 30.0, "(1, 2, 2, 2)": 0.01}
+    rates = {"(1, 8, 8, 8)": 4.0, "(4, 512, 128, 128)": 60.0}  # the smallest not timed
+    largest, each = floor.floors(gflop, rates, physics=1.5)
+    assert largest == pytest.approx(32.01 / 60.0 + 1.5)
+    assert each == pytest.approx(2.0 / 4.0 + 30.0 / 60.0 + 0.01 / 60.0 + 1.5)
+    assert each > largest  # a small shape's slower rate raises the floor

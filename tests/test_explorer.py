@@ -160,6 +160,58 @@ def test_the_engine_grid_keeps_folders_of_its_own(tmp_path: Path) -> None:
         eta_grid.grid_runs(tmp_path, EXPERIMENT, grid="fast")
 
 
+def _grid_table(experiment: str, seeds: int, short: tuple | None = None) -> pd.DataFrame:
+    """A grid's long table with every cell at ``seeds`` seeds, one cell (``short``) one fewer."""
+    etas_t, etas_s = eta_grid_values(experiment)
+    rows = [
+        {"variant": f"engine,eta0_teacher={t:g},eta0_student={s:g}", "seed": k, "epoch": 0,
+         "eta0_teacher": t, "eta0_student": s}
+        for t in etas_t for s in etas_s for k in range(seeds - ((t, s) == short))
+    ]  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_the_chapter_reads_the_engine_grid_only_once_every_cell_is_complete(monkeypatch) -> None:
+    from surprise_lib.experiments.sweeps import ETA_GRID_EXPERIMENTS
+
+    tables = {e: _grid_table(e, eta_grid.GRID_SEEDS["engine"]) for e in ETA_GRID_EXPERIMENTS}
+    asked = []
+
+    def fake_runs(root, experiment, grid="3-seed"):
+        asked.append(grid)
+        return tables[experiment]
+
+    monkeypatch.setattr(eta_grid, "grid_runs", fake_runs)
+    assert eta_grid.complete("r", "engine") and eta_grid.book_grid("r") == "engine"
+    assert set(asked) == {"engine"}
+    last = ETA_GRID_EXPERIMENTS[-1]
+    etas_t, etas_s = eta_grid_values(last)
+    for short in ((etas_t[0], etas_s[0]), (etas_t[4], etas_s[2])):
+        tables[last] = _grid_table(last, eta_grid.GRID_SEEDS["engine"], short)
+        assert not eta_grid.complete("r", "engine") and eta_grid.book_grid("r") == "3-seed"
+    tables[last] = tables[last][tables[last].eta0_student != etas_s[1]]  # a column not run
+    assert eta_grid.book_grid("r") == "3-seed"
+
+
+@pytest.mark.parametrize("seeds", [3, 10])
+def test_the_detectable_difference_has_the_power_asked_for(seeds: int) -> None:
+    from scipy import stats
+
+    rng = np.random.default_rng(seeds)
+    table = _grid_table(EXPERIMENT, seeds).assign(student_return=0.0, experiment=EXPERIMENT,
+                                                   method="ours")  # fmt: skip
+    table["student_return"] = rng.normal(50.0, 12.0, len(table))
+    difference, spread = eta_grid.detectable_difference(table, "student_return")
+    finals = eta_grid.final_returns(table, "student_return")
+    assert spread == pytest.approx(math.sqrt((finals["std"] ** 2).mean()))
+    # The power of the two-sided t test at that difference, from the noncentral t.
+    df, shift = 2 * seeds - 2, difference / spread * math.sqrt(seeds / 2)
+    crit = stats.t.ppf(0.975, df)
+    power = stats.nct.sf(crit, df, shift) + stats.nct.cdf(-crit, df, shift)
+    assert power == pytest.approx(0.8, abs=1e-4)
+    assert math.isnan(eta_grid.detectable_difference(table[table.seed == 0], "student_return")[0])
+
+
 def test_tables_of_the_grid(grid_root: Path) -> None:
     runs = eta_grid.grid_runs(grid_root, EXPERIMENT)
     finals = eta_grid.final_returns(runs, "teacher_return")

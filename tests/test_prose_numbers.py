@@ -19,6 +19,7 @@ import nbformat
 import pytest
 from prose_numbers import (
     NUMBER,
+    SKIPPED,
     dense_paragraphs,
     flagged,
     generated_markdown,
@@ -38,6 +39,7 @@ LESSONS = [
     "11_weighing_surprises",
 ]
 PASTE = re.compile(r"\{glue:text\}`([\w-]+)(?::[^`]*)?`")
+SOLUTION = SKIPPED[0]  # a folded solution, which the rules leave out
 
 
 def glued(nb: nbformat.NotebookNode) -> dict[str, str]:
@@ -56,8 +58,13 @@ def glued(nb: nbformat.NotebookNode) -> dict[str, str]:
     return values
 
 
-def pasted(nb: nbformat.NotebookNode) -> list[str]:
-    return [key for c in nb.cells if c.cell_type == "markdown" for key in PASTE.findall(c.source)]
+def pasted(nb: nbformat.NotebookNode, solutions: bool = True) -> list[str]:
+    """The glued keys the Markdown pastes; ``solutions=False``: outside the folded
+    solutions of the exercises, which the rules do not read."""
+    sources = [c.source for c in nb.cells if c.cell_type == "markdown"]
+    if not solutions:
+        sources = [SOLUTION.sub("", source) for source in sources]
+    return [key for source in sources for key in PASTE.findall(source)]
 
 
 def typed_back(nb: nbformat.NotebookNode, key: str, value: str) -> nbformat.NotebookNode:
@@ -93,7 +100,9 @@ def test_executed_prose_pastes_what_the_cells_compute(book_src: Path, chapter: s
     # Typing a glued number back in is caught, by both rules.
     fixed = settings(nb)
     numeric = {}
-    for key in dict.fromkeys(keys):
+    # Keys pasted in the rules' prose: one pasted only into a folded solution
+    # reports the reader's own exercise, which the rules do not read.
+    for key in dict.fromkeys(pasted(nb, solutions=False)):
         match = NUMBER.fullmatch(values[key].strip())
         if match and match.group(0) and float(values[key].replace(",", "")) not in fixed:
             number = float(values[key].replace(",", ""))

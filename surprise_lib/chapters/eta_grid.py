@@ -29,16 +29,20 @@ from surprise_lib.core import checks
 from surprise_lib.core.stats import mean_half_width
 from surprise_lib.envs import EPISODE_STEPS, EXPERIMENTS, MOUNTAINCAR
 from surprise_lib.experiments.results import ResultsError, load
-from surprise_lib.experiments.sweeps import ETA_MULTIPLIERS, eta_grid_values
+from surprise_lib.experiments.sweeps import ETA_GRID_EXPERIMENTS, ETA_MULTIPLIERS, eta_grid_values
 
 __all__ = [
     "along_student_weight",
+    "book_grid",
     "cell_figure",
+    "complete",
+    "detectable_difference",
     "final_returns",
     "final_table",
     "goal_shares",
     "goal_table",
     "GRIDS",
+    "GRID_SEEDS",
     "grid_runs",
     "differs_from_paper",
     "png",
@@ -50,6 +54,8 @@ __all__ = [
 # one engine (sweep eta-grid-engine), each a code version of its own.
 _CELL = r"eta0_teacher=[0-9.e+-]+,eta0_student=[0-9.e+-]+"
 GRIDS = {"3-seed": re.compile(_CELL), "engine": re.compile("engine," + _CELL)}
+#: The seeds a cell of each grid holds once its sweep is done.
+GRID_SEEDS = {"3-seed": 3, "engine": 10}
 LAST = 20  # epochs averaged per run: the book's statistic, as in chapters 8-10
 #: The width in CSS px at which chapter 11's sliders show a cell's image at a
 #: 1280 px window: the widget box stretches the image to the cell's output
@@ -91,6 +97,25 @@ def grid_runs(root: str | os.PathLike, experiment: str, grid: str = "3-seed") ->
         table[name] = table[name].astype(float)
     table["run"] = f"{experiment}/ours/" + table["run"]  # relative to ``root``
     return table
+
+
+def complete(root: str | os.PathLike, grid: str) -> bool:
+    """Whether every cell of both grid tasks holds at least :data:`GRID_SEEDS`
+    finished seeds of ``grid`` under the results folder ``root``."""
+    for experiment in ETA_GRID_EXPERIMENTS:
+        runs = grid_runs(root, experiment, grid)
+        etas_t, etas_s = eta_grid_values(experiment)
+        seeds = runs.groupby(["eta0_teacher", "eta0_student"]).seed.nunique()
+        if any(seeds.get((t, s), 0) < GRID_SEEDS[grid] for t in etas_t for s in etas_s):
+            return False
+    return True
+
+
+def book_grid(root: str | os.PathLike) -> str:
+    """The grid chapter 11 reads: the one engine's 10-seed grid once every cell
+    of it exists, the closed 3-seed grid until then, so that the chapter never
+    reads a grid half made."""
+    return "engine" if complete(root, "engine") else "3-seed"
 
 
 def final_returns(runs: pd.DataFrame, column: str) -> pd.DataFrame:
@@ -151,6 +176,27 @@ def differs_from_paper(finals: pd.DataFrame, experiment: str) -> pd.Series:
     p = pd.Series(p, index=finals.index)
     spread = (finals["std"].astype(float) > 0) | (float(ref["std"]) > 0)  # else no test
     return ((p < 0.05) & spread & (n > 1) & (float(ref.seeds) > 1)).astype(bool)
+
+
+def detectable_difference(
+    runs: pd.DataFrame, column: str, power: float = 0.8, alpha: float = 0.05
+) -> tuple[float, float]:
+    """What a grid can tell apart: the difference between two cells' mean final
+    ``column`` that a two-sided t test at level ``alpha`` finds with probability
+    ``power`` (statsmodels' :class:`~statsmodels.stats.power.TTestIndPower`), at
+    the grid's fewest seeds per cell and its typical spread within a cell (the
+    root mean of the cells' variances). Returns (difference, spread); NaN for
+    a grid with no cell of two seeds."""
+    from statsmodels.stats.power import TTestIndPower
+
+    finals = final_returns(runs, column)
+    finals = finals[finals.seeds > 1]
+    if finals.empty:
+        return float("nan"), float("nan")
+    spread = float(np.sqrt((finals["std"].astype(float) ** 2).mean()))
+    seeds = int(finals.seeds.min())
+    effect = TTestIndPower().solve_power(nobs1=seeds, alpha=alpha, power=power, ratio=1.0)
+    return float(effect) * spread, spread
 
 
 def _per_run(runs: pd.DataFrame, column: str) -> pd.DataFrame:

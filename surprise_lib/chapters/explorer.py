@@ -33,7 +33,9 @@ import pandas as pd
 
 from surprise_lib.chapters import plots
 from surprise_lib.chapters.eta_grid import (
+    GRIDS,
     LAST,
+    book_grid,
     cell_figure,
     final_returns,
     goal_shares,
@@ -133,9 +135,10 @@ def _experiment_panel(runs: pd.DataFrame, experiment: str) -> w.VBox:
 def grid_explorer(
     root: str | os.PathLike,
     experiments: tuple[str, ...] = ETA_GRID_EXPERIMENTS,
-    grid: str = "3-seed",
+    grid: str | None = None,
 ) -> w.VBox:
-    """Sliders over one eta grid's runs (:data:`~surprise_lib.chapters.eta_grid.GRIDS`)
+    """Sliders over one eta grid's runs (:data:`~surprise_lib.chapters.eta_grid.GRIDS`;
+    ``None``: the one chapter 11 reads, :func:`~surprise_lib.chapters.eta_grid.book_grid`)
     under ``root`` that work without a kernel.
 
     A selector picks the experiment; the sliders snap to its grid's values
@@ -143,6 +146,7 @@ def grid_explorer(
     the grid's heat maps with the cell outlined
     (:func:`~surprise_lib.chapters.eta_grid.cell_figure`).
     """
+    grid = book_grid(root) if grid is None else grid
     panels = [_experiment_panel(grid_runs(root, e, grid), e) for e in experiments]
     chooser = w.Dropdown(options=list(experiments), index=0, description="experiment")
     stack = w.Stack(panels, selected_index=0)
@@ -277,9 +281,14 @@ def _student_kwargs(text: str) -> dict[str, Any] | None:
     return value
 
 
-def live_control(root: str | os.PathLike, experiment: str = "mountaincar-power") -> w.VBox:
-    """Run ``ours`` with any weights and Student, live in a kernel, beside the grid."""
+def live_control(
+    root: str | os.PathLike, experiment: str = "mountaincar-power", grid: str | None = None
+) -> w.VBox:
+    """Run ``ours`` with any weights and Student, live in a kernel, beside the
+    nearest cell of an eta grid (:data:`~surprise_lib.chapters.eta_grid.GRIDS`;
+    ``None``: the one chapter 11 reads, :func:`~surprise_lib.chapters.eta_grid.book_grid`)."""
     checks.one_of("experiment", experiment, EXPERIMENTS)
+    grid = book_grid(root) if grid is None else checks.one_of("grid", grid, GRIDS)
     cfg0 = TeachingConfig(experiment=experiment, method="ours")
     chooser = w.Dropdown(options=list(EXPERIMENTS), value=experiment, description="experiment")
     eta_t = w.FloatText(cfg0.eta0_teacher, description="η0_T", step=0.001)
@@ -300,14 +309,14 @@ def live_control(root: str | os.PathLike, experiment: str = "mountaincar-power")
         except ValueError as err:
             message.value = f"<span style='color:#b00'>{_escape(err)}</span>"
             return
-        grid = grid_runs(root, cfg.experiment) if cfg.experiment in ETA_GRID_EXPERIMENTS else None
-        grid = grid if grid is not None else pd.DataFrame()
+        on_grid = cfg.experiment in ETA_GRID_EXPERIMENTS
+        cell_runs = grid_runs(root, cfg.experiment, grid) if on_grid else pd.DataFrame()
         bar.max, bar.value, button.disabled = cfg.epochs, 0, True
 
         def show(history: pd.DataFrame) -> None:
             bar.value = int(history.epoch.max()) + 1
             bar.description = f"epoch {bar.value}"
-            image.value = png(live_figure(history, cfg, grid), colors=None)  # redrawn each epoch
+            image.value = png(live_figure(history, cfg, cell_runs), colors=None)  # each epoch
 
         try:
             history = live_run(cfg, show, seeds=seeds.value)
