@@ -332,6 +332,27 @@ def test_live_config_refuses_long_runs_and_bad_students() -> None:
     assert cfg.student_env_kwargs["x_limit"] == 1.8 and cfg.method == "ours"
 
 
+def test_the_live_figures_grid_interval_stays_within_the_returns_range() -> None:
+    cfg = explorer.live_config(EXPERIMENT, ETAS_T[2], ETAS_S[2], epochs=3)
+    history = pd.DataFrame({"epoch": [0, 1, 2], "seed": 0, "teacher_return": [0.0, 50.0, 100.0],
+                            "student_return": [0.0, 0.0, 100.0]})  # fmt: skip
+    # Three seeds of the grid cell, one at the flag and two not: a t interval far
+    # wider than MountainCar's returns, 0 to 100.
+    grid = pd.DataFrame([
+        {"epoch": e, "seed": k, "eta0_teacher": ETAS_T[2], "eta0_student": ETAS_S[2],
+         "teacher_return": 100.0 * (k == 0), "student_return": 100.0 * (k == 0)}
+        for e in range(3) for k in range(3)
+    ])  # fmt: skip
+    fig = explorer.live_figure(history, cfg, grid)
+    shaded = [c for c in fig.axes[0].collections if c.get_hatch() == "//"]
+    assert len(shaded) == 2  # the Teacher's and the Student's
+    for band in shaded:
+        y = np.concatenate([path.vertices[:, 1] for path in band.get_paths()])
+        assert y.min() == 0.0 and y.max() == eta_grid.best_return(EXPERIMENT) == 100.0
+    assert len(fig.legends) == 1
+    plt.close(fig)
+
+
 def test_live_run_reports_every_epoch_and_equals_the_librarys_run() -> None:
     cfg = TeachingConfig(experiment=EXPERIMENT, method="ours", epochs=3, batch_size=200)
     seen: list[int] = []

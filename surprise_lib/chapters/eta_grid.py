@@ -33,6 +33,7 @@ from surprise_lib.experiments.sweeps import ETA_GRID_EXPERIMENTS, ETA_MULTIPLIER
 
 __all__ = [
     "along_student_weight",
+    "best_return",
     "book_grid",
     "cell_figure",
     "complete",
@@ -268,7 +269,7 @@ def _heat_map(ax, finals: pd.DataFrame, experiment: str, cell, title: str, cmap:
     for (t, s), row in finals["mean"].items():
         if t in etas_t and s in etas_s:
             grid[etas_t.index(t), etas_s.index(s)] = row
-    top = _top(experiment)
+    top = best_return(experiment)
     ax.set_facecolor("0.92")  # cells not run yet
     ax.imshow(grid, cmap=cmap, origin="lower", aspect="auto", vmin=0.0, vmax=top)
     excluded = differs_from_paper(finals, experiment)
@@ -309,7 +310,7 @@ def _seeds_text(seeds: pd.Series) -> str:
     return f"{many} seed{'s' if high > 1 else ''} a cell"
 
 
-def _top(experiment: str) -> float:
+def best_return(experiment: str) -> float:
     """The best return of a task's episode (MountainCar's flag is worth 100; a
     cart-pole earns 1 per upright step), the heat maps' upper colour limit."""
     return 100.0 if EXPERIMENTS[experiment].env_id == MOUNTAINCAR else float(EPISODE_STEPS)
@@ -348,7 +349,7 @@ def cell_figure(
             labels={"teacher_return": "Teacher", "student_return": "Student"},
             title=f"η0_T = {cell[0]:g}, η0_S = {cell[1]:g} ({rows.seed.nunique()} seeds)",
         )
-        axes[0].set_ylim(-0.05 * _top(experiment), 1.05 * _top(experiment))
+        axes[0].set_ylim(-0.05 * best_return(experiment), 1.05 * best_return(experiment))
     for ax, column, who, cmap in (
         (axes[1], "student_return", "Student", "Reds"),
         (axes[2], "teacher_return", "Teacher", "Blues"),

@@ -35,6 +35,7 @@ from surprise_lib.chapters import plots
 from surprise_lib.chapters.eta_grid import (
     GRIDS,
     LAST,
+    best_return,
     book_grid,
     cell_figure,
     final_returns,
@@ -251,15 +252,17 @@ def live_figure(history: pd.DataFrame, cfg: TeachingConfig, grid: pd.DataFrame) 
         rows = grid[(grid.eta0_teacher == cell[0]) & (grid.eta0_student == cell[1])]
         rows = rows[rows.epoch <= max(cfg.epochs, 1)]
         n = rows.seed.nunique() if "seed" in rows else 0
+        top = best_return(cfg.experiment)
         for column, colour, who in agents:
             by_epoch = rows.groupby("epoch")[column]
             mean = by_epoch.mean()
             label = f"{who}, grid η0_T = {cell[0]:g}, η0_S = {cell[1]:g} ({n} seeds)"
             ax.plot(mean.index, mean.values, color=colour, ls="--", lw=1.2, label=label)
-            if n > 1:  # the grid cell's t 95 % interval of the mean, epoch by epoch
-                half = mean_half_width(by_epoch.std(), n)
-                ax.fill_between(mean.index, mean - half, mean + half, color=colour, alpha=0.08,
-                                hatch="//", lw=0)  # fmt: skip
+            if n > 1:  # the grid cell's t 95 % interval of the mean, epoch by epoch,
+                half = mean_half_width(by_epoch.std(), n)  # within the returns' range
+                low, high = (mean - half).clip(lower=0.0), (mean + half).clip(upper=top)
+                ax.fill_between(mean.index, low, high, color=colour, alpha=0.08, hatch="//",
+                                lw=0)  # fmt: skip
     title = f"{cfg.experiment}, η0_T = {cfg.eta0_teacher:g}, η0_S = {cfg.eta0_student:g}"
     ax.set(xlim=(0, cfg.epochs), xlabel="epoch", ylabel="mean episode return", title=title)
     # Below the axes at the text's size: scaled to the page, it stays legible.
