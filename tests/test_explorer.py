@@ -388,3 +388,17 @@ def test_live_control_shows_errors_and_runs(grid_root: Path) -> None:
     assert bytes(image.value).startswith(b"\x89PNG") and not button.disabled
     chooser.value = "cartpole-xlimit"
     assert (eta_t.value, eta_s.value) == (0.005, 0.005)  # that task's paper weights
+
+
+def test_goal_pairs_count_students_beside_their_own_teachers() -> None:
+    # Four runs of one cell: both reach, only the Teacher, only the Student, neither;
+    # then the same rows reversed: each Student is counted beside its own Teacher.
+    runs = pd.DataFrame({
+        "experiment": EXPERIMENT, "method": "ours", "variant": "v", "seed": [0, 1, 2, 3],
+        "epoch": 0, "teacher_return": [100.0, 80.0, 0.0, 0.0],
+        "student_return": [90.0, 0.0, 30.0, 0.0],
+        "eta0_teacher": 0.01, "eta0_student": 0.05,
+    })  # fmt: skip
+    counts = {"runs": 4, "teachers": 2, "followed": 1, "alone": 1}
+    assert eta_grid.goal_pairs(runs) == counts
+    assert eta_grid.goal_pairs(runs.iloc[::-1]) == counts

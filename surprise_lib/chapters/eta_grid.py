@@ -207,6 +207,23 @@ def _per_run(runs: pd.DataFrame, column: str) -> pd.DataFrame:
     return finals.join(cells, on="variant")
 
 
+def goal_pairs(runs: pd.DataFrame) -> dict[str, int]:
+    """Over every run of ``runs``, Teacher and Student side by side: ``teachers``,
+    the runs whose Teacher earned the goal (final return above 0), ``followed``,
+    how many of their Students earned it too, and ``alone``, the Students that
+    earned it in the other ``runs - teachers`` runs, whose Teacher did not."""
+    finals = pd.DataFrame(
+        {who: per_seed(runs, f"{who}_return", LAST) for who in ("teacher", "student")}
+    )  # one row per run, the two agents aligned
+    teacher, student = (finals.teacher > 0).to_numpy(), (finals.student > 0).to_numpy()
+    return {
+        "runs": len(teacher),
+        "teachers": int(teacher.sum()),
+        "followed": int((teacher & student).sum()),
+        "alone": int((~teacher & student).sum()),
+    }
+
+
 def final_table(runs: pd.DataFrame, column: str) -> pd.DataFrame:
     """The grid as a table: mean final ``column`` per cell (rows eta0_T, columns eta0_S)."""
     return final_returns(runs, column)["mean"].astype(float).unstack("eta0_student")
