@@ -55,3 +55,11 @@ def test_the_floor_at_each_shape_takes_each_shapes_own_rate() -> None:
     assert largest == pytest.approx(32.01 / 60.0 + 1.5)
     assert each == pytest.approx(2.0 / 4.0 + 30.0 / 60.0 + 0.01 / 60.0 + 1.5)
     assert each > largest  # a small shape's slower rate raises the floor
+
+
+def test_the_line_search_benchmark_compares_against_the_whole_stack() -> None:
+    import torch
+
+    line_search = _load("line_search")
+    assert line_search.every_member(torch.tensor([True, False, True])).tolist() == [0, 1, 2]
+    assert line_search.every_member(torch.tensor([True, True])) is None

@@ -170,11 +170,19 @@ class StackedMLP(nn.Module):
     def members(self) -> int:
         return self.weights[0].shape[0]
 
-    def forward(self, x: torch.Tensor, record: list[torch.Tensor] | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        record: list[torch.Tensor] | None = None,
+        parameters: tuple[Sequence[torch.Tensor], Sequence[torch.Tensor]] | None = None,
+    ) -> torch.Tensor:
         """(M, N, in) -> (M, N, out); each hidden layer's activations are
-        appended to ``record`` if it is given."""
-        last = len(self.weights) - 1
-        for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+        appended to ``record`` if it is given. ``parameters``, a list of weights
+        and one of biases stacked like this net's but for K members, evaluates
+        those instead, at ``x`` (K, N, in)."""
+        weights, biases = (self.weights, self.biases) if parameters is None else parameters
+        last = len(weights) - 1
+        for i, (weight, bias) in enumerate(zip(weights, biases, strict=True)):
             x = stacked_linear(x, weight, bias)
             if i < last or self.activate_last:
                 x = self.activation(x)
@@ -224,6 +232,22 @@ class StackedPolicy(nn.Module):
             parameters = (out, self.log_std.unsqueeze(1).expand_as(out))
         return parameters if raw else self.distribution(parameters)
 
+    def at(self, flat: torch.Tensor, obs: torch.Tensor) -> Distribution:
+        """The distribution at ``obs`` (K, N, obs_dim) of K members whose
+        parameters are the rows of ``flat`` (K, P), laid out as :func:`flat_params`
+        lays out this stack's: as :meth:`forward` computes it, member by member,
+        without writing them into the stack (TRPO's line search tries its
+        candidate steps on the members still searching, and only on them)."""
+        parts = dict(zip((name for name, _ in self.named_parameters()),
+                         split_flat(list(self.parameters()), flat), strict=True))  # fmt: skip
+        layers = range(len(self.net.weights))
+        weights = [parts[f"net.weights.{i}"] for i in layers]
+        biases = [parts[f"net.biases.{i}"] for i in layers]
+        out = self.net(obs, parameters=(weights, biases))
+        if self.discrete:
+            return self.distribution((out,))
+        return self.distribution((out, parts["log_std"].unsqueeze(1).expand_as(out)))
+
     def distribution(self, parameters: tuple[torch.Tensor, ...]) -> Distribution:
         """(M, N, K) logits, or (M, N, act_dim) means and log-stds, as a distribution."""
         if self.discrete:
@@ -269,12 +293,12 @@ def flat_params(params: Sequence[torch.Tensor]) -> torch.Tensor:
 
 
 def split_flat(params: Sequence[torch.Tensor], flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """An (M, P) tensor cut into tensors shaped like stacked ``params``
-    (contiguous copies: a member's arithmetic must not depend on its neighbours'
-    memory layout)."""
+    """An (K, P) tensor cut into tensors shaped like stacked ``params`` but for
+    K members, K = M or any other number (contiguous copies: a member's
+    arithmetic must not depend on its neighbours' memory layout)."""
     sizes = [p[0].numel() for p in params]
     return tuple(
-        part.reshape(p.shape).contiguous()
+        part.reshape(flat.shape[0], *p.shape[1:]).contiguous()
         for p, part in zip(params, flat.split(sizes, dim=1), strict=True)
     )
 

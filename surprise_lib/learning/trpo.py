@@ -14,7 +14,9 @@ One update, given a batch of experience and its advantages:
 Written for M stacked policies at once (:mod:`surprise_lib.learning.values` on the
 layout; a run alone is M = 1). The Fisher matrix of the members' summed KLs
 is block diagonal, so one Fisher-vector product serves every member, and
-conjugate gradient and the line search keep their scalars per member.
+conjugate gradient and the line search keep their scalars per member. Each
+try of the line search is evaluated on the members still searching only
+(:func:`searching`), with the bits of the whole stack's evaluation.
 
 The advantages come from :func:`surprise_lib.learning.values.gae`. The defaults of
 :class:`TRPOSettings` are those of the paper's authors' code (garage): max KL
@@ -182,23 +184,58 @@ def trpo_steps(
     scale = torch.sqrt(2 * s.max_kl / torch.where(decided, 1.0, curvature))
     full_step = scale.unsqueeze(1) * direction
     accepted = torch.zeros_like(decided)
-    new_kl = torch.zeros(len(before))
+    new_kl = torch.zeros(len(before), dtype=before.dtype)
     backtracks = torch.where(decided, 0, s.max_backtracks)
     chosen = old_params.clone()
     with torch.no_grad():
         for k in range(s.max_backtracks):
-            if decided.all():
+            rows = searching(decided)
+            if rows is None:
                 break
-            candidate = old_params + s.backtrack_ratio**k * full_step
-            set_flat_params(params, candidate)
-            new_dist = policy(obs)
-            after = (torch.exp(new_dist.log_prob(act) - old_logp) * advantages).mean(dim=1)
-            kl_k = kl_divergence(old_dist, new_dist).mean(dim=1)
-            ok = ~decided & (kl_k <= s.max_kl) & (after > before) & torch.isfinite(after)
-            chosen = torch.where(ok.unsqueeze(1), candidate, chosen)
-            new_kl = torch.where(ok, kl_k, new_kl)
-            backtracks = torch.where(ok, k, backtracks)
-            accepted |= ok
-            decided |= ok
+            # Only the members still searching try the k-th step (see searching).
+            candidate = old_params[rows] + s.backtrack_ratio**k * full_step[rows]
+            new_dist = policy.at(candidate, obs[rows])
+            old_k = policy.distribution(member_rows(old_raw, rows))
+            change = new_dist.log_prob(act[rows]) - old_logp[rows]
+            after = (torch.exp(change) * advantages[rows]).mean(dim=1)
+            kl_k = kl_divergence(old_k, new_dist).mean(dim=1)
+            improved = (after > before[rows]) & torch.isfinite(after)
+            ok = ~decided[rows] & (kl_k <= s.max_kl) & improved
+            found = rows[ok]
+            chosen[found], new_kl[found], backtracks[found] = candidate[ok], kl_k[ok], k
+            accepted[found] = decided[found] = True
         set_flat_params(params, chosen)
     return TRPOStepStats(new_kl, backtracks, accepted)
+
+
+def searching(decided: torch.Tensor) -> torch.Tensor | None:
+    """The members whose line search goes on (``decided`` False), as indices,
+    with the stack's last member after them; None when every member has decided.
+
+    The members that decided have nothing left to compute, and a batch's
+    members need anywhere from no backtracks to all of them, so evaluating only
+    the rest saves a large part of the line search. A member's numbers do not
+    depend on its batch-mates so long as it is neither alone nor last
+    (:mod:`surprise_lib.learning.stacked`; a batch's ballast is its last
+    member), so every evaluation ends with the stack's last member, searching
+    or not, and a member searching alone is evaluated beside it (the first
+    member joins a ballast searching alone). The rows of members that have
+    decided go unused. A stack of one stays one."""
+    rows = torch.nonzero(~decided).squeeze(1)
+    if rows.numel() == 0:
+        return None
+    last = decided.numel() - 1
+    if last == 0:
+        return rows
+    rows = torch.cat([rows[rows != last], rows.new_tensor([last])])
+    return rows if rows.numel() > 1 else rows.new_tensor([0, last])
+
+
+def member_rows(raw: tuple[torch.Tensor, ...], rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Distribution parameters ``raw`` (logits, or means and log-stds, each
+    (M, N, ...)) of the members ``rows``, laid out as the stack lays them out:
+    a Gaussian's log-std stays one row per member, expanded over the N states."""
+    if len(raw) == 1:
+        return (raw[0][rows],)
+    mean, log_std = raw
+    return mean[rows], log_std[rows, :1].expand(-1, mean.shape[1], -1)
