@@ -68,6 +68,11 @@ CELLS_DONE = """() => {
         .map(p => p.textContent.trim());
     return prompts.length > 0 && !prompts.some(t => t.includes('*'));
 }"""
+# Every Markdown cell holds jupyterlab-myst's rendering.
+MARKDOWN_RENDERED = """() => {
+    const cells = [...document.querySelectorAll('.jp-Notebook .jp-MarkdownCell')];
+    return cells.length > 0 && cells.every(c => c.querySelector('.myst'));
+}"""
 CELLS_STARTED = """() => [...document.querySelectorAll('.jp-Notebook .jp-CodeCell .jp-InputPrompt')]
     .some(p => /\\[(\\*|\\d+)\\]/.test(p.textContent))"""
 
@@ -402,10 +407,12 @@ def test_chapter_runs_in_lab(open_notebook, lab: Lab) -> None:
     notebook = page.locator(".jp-NotebookPanel .jp-Notebook")
 
     # MyST, rendered: boxed admonitions, numbered equations, no raw directive text.
+    # jupyterlab-myst renders the cells one by one after the notebook opens
+    # (over a few tenths of a second here): wait for all before counting.
     try:
-        page.wait_for_selector(".jp-MarkdownCell .myst")
+        page.wait_for_function(MARKDOWN_RENDERED, polling=100)
     except PlaywrightTimeout:
-        fail_with_screenshot(page, lab, "jupyterlab-myst did not render the markdown cells")
+        fail_with_screenshot(page, lab, "jupyterlab-myst did not render every markdown cell")
     assert notebook.locator("aside.myst-admonition").count() >= 1, "no admonition box"
     label = f"a[href='#{markup.equation}']"
     assert notebook.locator(label).count() >= 1, f"equation {markup.equation} not numbered"
