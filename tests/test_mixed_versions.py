@@ -11,6 +11,7 @@ from surprise_lib.chapters.mixed_versions import (
     batching_check,
     cpu_check,
     detectable,
+    partings,
     version_check,
     version_figure,
     version_table,
@@ -153,3 +154,25 @@ def test_cpu_check_can_keep_only_the_runs_made_alone(tmp_path, monkeypatch):
     assert (alone.n_a == 6).all() and (alone.n_b == 6).all()
     assert alone.detectable.iloc[0] > 0 and not alone.same.any()
     assert cpu_check(runs, tmp_path, alone_only=True, minimum=7).empty
+
+
+def test_partings_reads_a_parting_against_more_seeds():
+    same, shifted = (version_check(fake_runs(d), ("cartpole-xlimit",)) for d in (0.0, 30.0))
+    assert partings(same, same) == "None of the 2 comparisons tells the versions apart at 5\u00a0%."
+    # Parted on the few seeds; the wider check parts or does not.
+    held = partings(shifted, shifted)
+    assert held.startswith("2 of the 2 comparisons tell the versions apart at 5\u00a0%")
+    assert held.count("and still parts over 10 and 10 seeds") == 2
+    assert "cartpole-xlimit (ours, Teacher): 100." in held and "Welch / KS p < 0.001" in held
+    faded = partings(shifted, same)
+    assert "but not over 10 and 10 seeds" in faded and "still parts" not in faded
+    assert "one or more part by chance alone at least 10\u00a0% of the time" in faded
+    one = shifted.iloc[:1]
+    assert partings(one, same.iloc[1:]).endswith(
+        "with no wider comparison. With 1 comparison at 5\u00a0% each, one or more part "
+        "by chance alone at least 5\u00a0% of the time when the versions are the same, if "
+        "the comparisons are independent (a Student's return follows its Teacher's, so "
+        "partings come in groups): a parting that does not hold over more seeds belongs "
+        "to the draw of the fewer."
+    )
+    assert partings(same.iloc[:0], same) == ""

@@ -186,9 +186,7 @@ def version_table(check: pd.DataFrame) -> pd.DataFrame:
     def spread(mean: float, sd: float) -> str:
         return f"{mean:.1f}\u00a0± {sd:.1f}"  # wrapped, if at all, after the ±
 
-    def p(x: float) -> str:
-        return "< 0.001" if x < 0.001 else f"{x:.3f}"
-
+    p = _p
     rows = [{
         "experiment": r.experiment, "method": r.method, "who": r.who,
         "seeds (a / b)": f"{r.n_a}\u00a0/\u00a0{r.n_b}",
@@ -199,6 +197,55 @@ def version_table(check: pd.DataFrame) -> pd.DataFrame:
     columns = ["seeds (a / b)", "a", "b", "p (Welch / KS)", "detectable ±", "same"]
     index = ["experiment", "method", "who"]
     return pd.DataFrame(rows, columns=index + columns).set_index(index)
+
+
+def _p(x: float) -> str:
+    return "< 0.001" if x < 0.001 else f"{x:.3f}"
+
+
+def partings(narrow: pd.DataFrame, wide: pd.DataFrame, alpha: float = 0.05) -> str:
+    """The reading of a :func:`version_check` on a few seeds (``narrow``) against
+    the same comparisons over more seeds (``wide``), in words: which rows of
+    ``narrow`` tell the versions apart, whether each still does in ``wide``,
+    and how often one or more of ``narrow``'s rows part by chance alone when
+    the versions are the same (at least ``1 - (1 - alpha)^k`` for ``k``
+    independent rows, each tested at ``alpha``; a row parts when either of its
+    two tests rejects, so its own chance is ``alpha`` or more)."""
+    k = len(narrow)
+    if k == 0:
+        return ""
+    level = f"{100 * alpha:g}\u00a0%"
+    many = "comparison" if k == 1 else "comparisons"
+    parted = narrow[~narrow.same.astype(bool)]
+    if parted.empty:
+        return f"None of the {k} {many} tells the versions apart at {level}."
+    keyed = wide.set_index(["experiment", "method", "who"]) if len(wide) else None
+    readings = []
+    for r in parted.itertuples():
+        head = (
+            f"{r.experiment} ({r.method}, {r.who}): {r.mean_a:.1f} (a) against "
+            f"{r.mean_b:.1f} (b), Welch / KS p {_p(r.p_welch)} / {_p(r.p_ks)}"
+        )
+        key = (r.experiment, r.method, r.who)
+        if keyed is None or key not in keyed.index:
+            readings.append(f"{head}, with no wider comparison")
+            continue
+        w = keyed.loc[key]
+        holds = "and still parts" if not w.same else "but not"
+        readings.append(
+            f"{head}, {holds} over {w.n_a} and {w.n_b} seeds (p {_p(w.p_welch)} / {_p(w.p_ks)})"
+        )
+    chance = 1 - (1 - alpha) ** k
+    verb = "tells" if len(parted) == 1 else "tell"
+    return (
+        f"{len(parted)} of the {k} {many} {verb} the versions apart at "
+        f"{level}: " + "; ".join(readings) + f". With {k} {many} at "
+        f"{level} each, one or more part by chance alone at least {100 * chance:.0f}\u00a0% "
+        "of the time when the versions are the same, if the comparisons are "
+        "independent (a Student's return follows its Teacher's, so partings come "
+        "in groups): a parting that does not hold over more seeds belongs to the "
+        "draw of the fewer."
+    )
 
 
 def version_figure(
