@@ -226,11 +226,41 @@ class StackedPolicy(nn.Module):
         a tuple of tensors (:meth:`distribution` turns them into the distribution).
         ``record`` collects the hidden activations (:meth:`StackedMLP.forward`)."""
         out = self.net(obs, record=record)
-        if self.discrete:
-            parameters = (out,)
-        else:
-            parameters = (out, self.log_std.unsqueeze(1).expand_as(out))
+        parameters = self._head(out, None if self.discrete else self.log_std)
         return parameters if raw else self.distribution(parameters)
+
+    def _head(self, out: torch.Tensor, log_std: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+        """The network's output ``out`` (K, N, ...) as the distribution's parameters."""
+        return (out,) if self.discrete else (out, log_std.unsqueeze(1).expand_as(out))
+
+    def split(
+        self, flat: torch.Tensor
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor | None]:
+        """The rows of ``flat`` (K, P), laid out as :func:`flat_params` lays out
+        this stack's parameters, as K members' weights, biases and log-std
+        (``None`` for a categorical policy), shaped like this stack's."""
+        names = [name for name, _ in self.named_parameters()]
+        parts = dict(zip(names, split_flat(list(self.parameters()), flat), strict=True))
+        layers = range(len(self.net.weights))
+        weights = [parts[f"net.weights.{i}"] for i in layers]
+        return weights, [parts[f"net.biases.{i}"] for i in layers], parts.get("log_std")
+
+    def join(
+        self,
+        weights: Sequence[torch.Tensor],
+        biases: Sequence[torch.Tensor],
+        log_std: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """K members' weights, biases and log-std as one (K, P) tensor, laid out
+        as :func:`flat_params` lays out this stack's parameters (:meth:`split`
+        undone)."""
+        parts = {f"net.weights.{i}": w for i, w in enumerate(weights)}
+        parts.update({f"net.biases.{i}": b for i, b in enumerate(biases)})
+        if log_std is not None:
+            parts["log_std"] = log_std
+        rows = weights[0].shape[0]
+        names = [name for name, _ in self.named_parameters()]
+        return torch.cat([parts[name].reshape(rows, -1) for name in names], dim=1)
 
     def at(self, flat: torch.Tensor, obs: torch.Tensor) -> Distribution:
         """The distribution at ``obs`` (K, N, obs_dim) of K members whose
@@ -238,15 +268,9 @@ class StackedPolicy(nn.Module):
         lays out this stack's: as :meth:`forward` computes it, member by member,
         without writing them into the stack (TRPO's line search tries its
         candidate steps on the members still searching, and only on them)."""
-        parts = dict(zip((name for name, _ in self.named_parameters()),
-                         split_flat(list(self.parameters()), flat), strict=True))  # fmt: skip
-        layers = range(len(self.net.weights))
-        weights = [parts[f"net.weights.{i}"] for i in layers]
-        biases = [parts[f"net.biases.{i}"] for i in layers]
+        weights, biases, log_std = self.split(flat)
         out = self.net(obs, parameters=(weights, biases))
-        if self.discrete:
-            return self.distribution((out,))
-        return self.distribution((out, parts["log_std"].unsqueeze(1).expand_as(out)))
+        return self.distribution(self._head(out, log_std))
 
     def distribution(self, parameters: tuple[torch.Tensor, ...]) -> Distribution:
         """(M, N, K) logits, or (M, N, act_dim) means and log-stds, as a distribution."""

@@ -38,7 +38,6 @@ from surprise_lib.learning.stacked import (
     flat_grad,
     flat_params,
     set_flat_params,
-    split_flat,
 )
 
 
@@ -120,9 +119,6 @@ def fisher_product(
     net = policy.net
     linear = LinearisedMLP(net, obs, hidden)
     n = obs.shape[1]
-    names = [name for name, _ in policy.named_parameters()]
-    params = tuple(p for _, p in policy.named_parameters())
-    layers = len(net.weights)
     if policy.discrete:
         probs = torch.softmax(old_raw[0], dim=-1)
 
@@ -136,15 +132,9 @@ def fisher_product(
             return u * precision
 
     def product(v: torch.Tensor) -> torch.Tensor:
-        parts = dict(zip(names, split_flat(params, v), strict=True))
-        d_weights = [parts[f"net.weights.{i}"] for i in range(layers)]
-        d_biases = [parts[f"net.biases.{i}"] for i in range(layers)]
+        d_weights, d_biases, d_log_std = policy.split(v)
         g_weights, g_biases = linear.vjp(curvature(linear.jvp(d_weights, d_biases)))
-        grads = {f"net.weights.{i}": g for i, g in enumerate(g_weights)}
-        grads.update({f"net.biases.{i}": g for i, g in enumerate(g_biases)})
-        if not policy.discrete:
-            grads["log_std"] = 2 * parts["log_std"]
-        flat = torch.cat([grads[name].reshape(v.shape[0], -1) for name in names], dim=1)
+        flat = policy.join(g_weights, g_biases, None if policy.discrete else 2 * d_log_std)
         return flat + cg_damping * v
 
     return product
