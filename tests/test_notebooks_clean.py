@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 from pathlib import Path
 
@@ -40,6 +41,13 @@ def test_notebook_is_stripped(path: Path) -> None:
     ]
     assert not dirty, f"{path.name} has outputs; clear them before committing:\n" + "\n".join(dirty)
     assert "widgets" not in nb.metadata, f"{path.name} stores widget state; clear it"
+    # nbformat.read fills in a missing cell id with a warning, and a later
+    # nbformat refuses the notebook: the file itself must carry them.
+    cells = json.loads(path.read_text(encoding="utf8"))["cells"]
+    missing = [i for i, cell in enumerate(cells) if "id" not in cell]
+    assert not missing, f"{path.name}: cells {missing} have no id"
+    ids = [cell["id"] for cell in cells]
+    assert len(set(ids)) == len(ids), f"{path.name}: cell ids repeat"
 
 
 # The book shows code in a column about 88 characters wide; notebooks/ruff.toml
