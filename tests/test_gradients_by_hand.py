@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-import resource
+import ctypes
+import json
+import subprocess
+import sys
 
 import pytest
 import torch
 from torch import nn
 
-from surprise_lib.core import allocator
 from surprise_lib.learning.jacobian import LinearisedMLP
 from surprise_lib.learning.policies import mlp
 from surprise_lib.learning.stacked import StackedMLP, stacked_linear, weight_grad
@@ -90,19 +92,57 @@ def test_a_layers_weight_gradient_is_autograds(out_features, in_features):
     assert ours[1].is_contiguous()
 
 
-def test_freed_memory_is_reused_without_new_page_faults():
-    if not allocator.reuse_freed_memory():
+# Run in a fresh process, so that no earlier test's heap layout counts. It
+# reads glibc's own statistics (``mallinfo2``) around two patterns: 20 MB of
+# 100 KB blocks freed last first, which leaves the heap's top free (is it given
+# back to the system?), and five 16 MB tensors, larger than any activation
+# batch and below the tuned threshold (are they mmapped?).
+HEAP_PROBE = """
+import ctypes, json, sys
+import torch
+from surprise_lib.core import allocator
+
+class Mallinfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in (
+        "arena ordblks smblks hblks hblkhd usmblks fsmblks uordblks fordblks keepcost"
+    ).split()]
+
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = Mallinfo2
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, (ctypes.c_size_t,)
+libc.free.argtypes = (ctypes.c_void_p,)
+if sys.argv[1] == "tuned" and not allocator.reuse_freed_memory():
+    sys.exit(3)
+blocks = [libc.malloc(100 << 10) for _ in range(200)]
+alive = libc.mallinfo2()
+for block in reversed(blocks):
+    libc.free(block)
+returned = alive.arena - libc.mallinfo2().arena
+before = libc.mallinfo2()
+tensors = [torch.ones(4 << 20) for _ in range(5)]
+mapped = libc.mallinfo2().hblkhd - before.hblkhd
+print(json.dumps({"returned": returned, "mapped": mapped}))
+"""
+
+
+def heap_use(mode: str) -> dict[str, int]:
+    """Bytes the probe saw go back to the system, and bytes mmapped."""
+    done = subprocess.run([sys.executable, "-c", HEAP_PROBE, mode], capture_output=True, text=True)
+    if done.returncode == 3:
         pytest.skip("the C library is not glibc")
-    size = 17 * 1000 * 128  # a batch of 16 cart-pole members' activations: 8.7 MB
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
 
-    def faults_of_five_tensors() -> int:
-        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-        tensors = [torch.ones(size) for _ in range(5)]
-        del tensors
-        return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
 
-    for _ in range(3):  # the first rounds touch fresh pages
-        faults_of_five_tensors()
-    # Five tensors on fresh pages fault 10,625 times (pages of 4 KB); untuned,
-    # glibc faulted 8,468 times in every round from the third on.
-    assert max(faults_of_five_tensors() for _ in range(3)) < 100
+def test_freed_memory_stays_in_the_heap_for_the_next_tensor():
+    try:
+        ctypes.CDLL("libc.so.6").mallinfo2  # noqa: B018 (glibc 2.33 and later)
+    except (OSError, AttributeError):
+        pytest.skip("the C library is not glibc 2.33 or later")
+    # Untuned, glibc gives the freed top of the heap back to the system and
+    # maps large tensors with mmap, so the next tensors start on fresh pages
+    # (a page fault per 4 KB): the probe sees both, so it can tell.
+    untuned = heap_use("untuned")
+    assert untuned["returned"] >= 10 << 20 and untuned["mapped"] >= 16 << 20
+    # Tuned, freed memory stays in the process and large tensors reuse it.
+    assert heap_use("tuned") == {"returned": 0, "mapped": 0}
