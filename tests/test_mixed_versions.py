@@ -158,7 +158,11 @@ def test_cpu_check_can_keep_only_the_runs_made_alone(tmp_path, monkeypatch):
 
 def test_partings_reads_a_parting_against_more_seeds():
     same, shifted = (version_check(fake_runs(d), ("cartpole-xlimit",)) for d in (0.0, 30.0))
-    assert partings(same, same) == "None of the 2 comparisons tells the versions apart at 5\u00a0%."
+    assert partings(same, same) == (
+        "None of the 2 comparisons tells the versions apart at 5\u00a0%, "
+        "on these seeds or over more."
+    )
+    assert partings(same, same.iloc[:0]).endswith("apart at 5\u00a0%.")
     # Parted on the few seeds; the wider check parts or does not.
     held = partings(shifted, shifted)
     assert held.startswith("2 of the 2 comparisons tell the versions apart at 5\u00a0%")
@@ -176,3 +180,19 @@ def test_partings_reads_a_parting_against_more_seeds():
         "to the draw of the fewer."
     )
     assert partings(same.iloc[:0], same) == ""
+    # Parted over more seeds only: named, with its reading on the fewer.
+    late = partings(same, shifted)
+    assert late.startswith(
+        "None of the 2 comparisons tells the versions apart at 5\u00a0% on these seeds. "
+        "Over more seeds only, 2 part: cartpole-xlimit (ours, Teacher): 100."
+    )
+    assert late.count("over 10 and 10 seeds, Welch / KS p < 0.001") == 2
+    assert late.count("on the fewer)") == 2 and "belongs to the draw" not in late
+    assert late.endswith(
+        "groups): a parting over more seeds only is either that chance or a difference "
+        "of the versions too small for the fewer seeds to show."
+    )
+    mixed = partings(shifted.iloc[:1], shifted)
+    assert mixed.startswith("1 of the 1 comparison tells")
+    assert "Over more seeds only, 1 parts: " in mixed and "with no narrower comparison" in mixed
+    assert "the fewer, and a parting over more seeds only" in mixed

@@ -207,19 +207,19 @@ def partings(narrow: pd.DataFrame, wide: pd.DataFrame, alpha: float = 0.05) -> s
     """The reading of a :func:`version_check` on a few seeds (``narrow``) against
     the same comparisons over more seeds (``wide``), in words: which rows of
     ``narrow`` tell the versions apart, whether each still does in ``wide``,
-    and how often one or more of ``narrow``'s rows part by chance alone when
-    the versions are the same (at least ``1 - (1 - alpha)^k`` for ``k``
-    independent rows, each tested at ``alpha``; a row parts when either of its
-    two tests rejects, so its own chance is ``alpha`` or more)."""
+    which rows part in ``wide`` only, and how often one or more of ``k`` rows
+    part by chance alone when the versions are the same (at least
+    ``1 - (1 - alpha)^k`` for ``k`` independent rows, each tested at ``alpha``;
+    a row parts when either of its two tests rejects, so its own chance is
+    ``alpha`` or more)."""
     k = len(narrow)
     if k == 0:
         return ""
     level = f"{100 * alpha:g}\u00a0%"
     many = "comparison" if k == 1 else "comparisons"
+    index = ["experiment", "method", "who"]
+    keyed = wide.set_index(index) if len(wide) else None
     parted = narrow[~narrow.same.astype(bool)]
-    if parted.empty:
-        return f"None of the {k} {many} tells the versions apart at {level}."
-    keyed = wide.set_index(["experiment", "method", "who"]) if len(wide) else None
     readings = []
     for r in parted.itertuples():
         head = (
@@ -235,17 +235,54 @@ def partings(narrow: pd.DataFrame, wide: pd.DataFrame, alpha: float = 0.05) -> s
         readings.append(
             f"{head}, {holds} over {w.n_a} and {w.n_b} seeds (p {_p(w.p_welch)} / {_p(w.p_ks)})"
         )
+    # Rows that part over more seeds only: more runs, so more power.
+    few = narrow.set_index(index)
+    seen = set(map(tuple, parted[index].to_numpy()))
+    late = []
+    for w in wide[~wide.same.astype(bool)].itertuples() if len(wide) else ():
+        key = (w.experiment, w.method, w.who)
+        if key in seen:
+            continue
+        there = (
+            f"p {_p(few.loc[key].p_welch)} / {_p(few.loc[key].p_ks)} on the fewer"
+            if key in few.index
+            else "with no narrower comparison"
+        )
+        late.append(
+            f"{w.experiment} ({w.method}, {w.who}): {w.mean_a:.1f} (a) against "
+            f"{w.mean_b:.1f} (b) over {w.n_a} and {w.n_b} seeds, Welch / KS p "
+            f"{_p(w.p_welch)} / {_p(w.p_ks)} ({there})"
+        )
+    if parted.empty and not late:
+        wider = ", on these seeds or over more" if keyed is not None else ""
+        return f"None of the {k} {many} tells the versions apart at {level}{wider}."
+    if parted.empty:
+        text = f"None of the {k} {many} tells the versions apart at {level} on these seeds"
+    else:
+        verb = "tells" if len(parted) == 1 else "tell"
+        text = (
+            f"{len(parted)} of the {k} {many} {verb} the versions apart at {level}: "
+            + "; ".join(readings)
+        )
+    if late:
+        verb = "parts" if len(late) == 1 else "part"
+        text += f". Over more seeds only, {len(late)} {verb}: " + "; ".join(late)
     chance = 1 - (1 - alpha) ** k
-    verb = "tells" if len(parted) == 1 else "tell"
-    return (
-        f"{len(parted)} of the {k} {many} {verb} the versions apart at "
-        f"{level}: " + "; ".join(readings) + f". With {k} {many} at "
-        f"{level} each, one or more part by chance alone at least {100 * chance:.0f}\u00a0% "
-        "of the time when the versions are the same, if the comparisons are "
-        "independent (a Student's return follows its Teacher's, so partings come "
-        "in groups): a parting that does not hold over more seeds belongs to the "
-        "draw of the fewer."
+    text += (
+        f". With {k} {many} at {level} each, one or more part by chance alone at "
+        f"least {100 * chance:.0f}\u00a0% of the time when the versions are the same, "
+        "if the comparisons are independent (a Student's return follows its "
+        "Teacher's, so partings come in groups)"
     )
+    if not parted.empty:
+        text += ": a parting that does not hold over more seeds belongs to the draw of the fewer"
+    if late:
+        text += (
+            (", and" if not parted.empty else ":")
+            + " a parting over more seeds only is either that chance or a difference "
+            "of the versions too small for the fewer seeds to show"
+        )
+    return text + "."
 
 
 def version_figure(
