@@ -10,7 +10,8 @@ benchmark prints beside the times:
 
 - **bits**: does the compiled step give the eager step's numbers exactly?
   If not, it is a new code version (the mixed-version check applies);
-- **slots**: does a member get the same bits in a batch of every size? This
+- **slots**: does a member get the same bits in batches of other sizes (two,
+  three, half the batch, one fewer: :func:`smaller_batches`)? This
   is the engine's guarantee (``run(cfg) == run_batch([cfg])[0]``); a compiled
   kernel that vectorises across the batch could break it.
 
@@ -116,6 +117,12 @@ def slot_bits(value_fn: StackedValue, lr: float, grad_fn, data, keep: int) -> bo
     return all(torch.equal(p[:keep], q) for p, q in zip(whole.state(), part.state(), strict=True))
 
 
+def smaller_batches(members: int) -> list[int]:
+    """The batch sizes a member's bits are checked at, beside the whole batch:
+    the smallest the engine trains (two), three, half and one fewer."""
+    return sorted({2, 3, members // 2, members - 1} & set(range(2, members)))
+
+
 def best_of(rounds: int, ways: dict) -> dict[str, float]:
     """Each way's best time over ``rounds`` rounds, the ways taken alternately."""
     best = dict.fromkeys(ways, float("inf"))
@@ -125,8 +132,11 @@ def best_of(rounds: int, ways: dict) -> dict[str, float]:
     return best
 
 
-def row(kernel: str, shape: str, best: dict, compile_s: float, bits: tuple, slots: tuple):
+def row(
+    kernel: str, shape: str, best: dict, compile_s: float, bits: tuple, slots: tuple, members: int
+):
     return {
+        "sizes": [*smaller_batches(members), members],
         "kernel": kernel,
         "shape": shape,
         "eager us": 1e6 * best["eager"],
@@ -159,10 +169,12 @@ def value_fit(loop, rounds: int) -> dict:
             fit.step(x, y)
     a, b = same[1].state(), same[0].state()
     bits = (all(torch.equal(p, q) for p, q in zip(a, b, strict=True)), largest_difference(a, b))
-    keep = max(2, stacked // 2)  # the engine never trains a batch of one
-    slots = tuple(slot_bits(value_fn, settings.lr, fn, data, keep) for fn in (gradients, compiled))
+    slots = tuple(
+        all(slot_bits(value_fn, settings.lr, fn, data, keep) for keep in smaller_batches(stacked))
+        for fn in (gradients, compiled)
+    )
     shape = f"{stacked} x {settings.minibatch_size} x {obs_dim}"
-    return row("value step", shape, best, compile_s, bits, slots)
+    return row("value step", shape, best, compile_s, bits, slots, stacked)
 
 
 def cg_direction(policy: StackedPolicy, obs, grad, damping: float, iterations: int):
@@ -198,17 +210,18 @@ def cg_solve(loop, rounds: int) -> dict:
     out = {k: fn(policy, obs, grad, s.cg_damping, s.cg_iterations) for k, fn in solve.items()}
     bits = (torch.equal(out["compiled"], out["eager"]),)
     bits += (largest_difference([out["compiled"]], [out["eager"]]),)
-    keep = max(2, members // 2)
-    small = copy.deepcopy(policy)
-    for p in small.parameters():
-        p.data = p.data[:keep].clone()
-    slots = tuple(
-        torch.equal(
-            fn(small, obs[:keep], grad[:keep], s.cg_damping, s.cg_iterations), out[k][:keep]
-        )
-        for k, fn in solve.items()
-    )
-    return row("CG solve", f"{members} x {rows} x {obs_dim}", best, compile_s, bits, slots)
+
+    def alike(k: str, fn, keep: int) -> bool:
+        small = copy.deepcopy(policy)
+        for p in small.parameters():
+            p.data = p.data[:keep].clone()
+        mine = fn(small, obs[:keep], grad[:keep], s.cg_damping, s.cg_iterations)
+        return torch.equal(mine, out[k][:keep])
+
+    sizes = smaller_batches(members)
+    slots = tuple(all(alike(k, fn, keep) for keep in sizes) for k, fn in solve.items())
+    shape = f"{members} x {rows} x {obs_dim}"
+    return row("CG solve", shape, best, compile_s, bits, slots, members)
 
 
 def measure(task: str, members: int, rounds: int) -> list[dict]:
@@ -223,6 +236,9 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
     torch.set_num_threads(1)
+    # Every batch size the slots are checked at, and every copy of a network,
+    # is a graph of its own (dynamic=False): more than dynamo's default of 8.
+    torch._dynamo.config.recompile_limit = 64
     rows = [r for t in args.task for r in measure(t, args.members or MEMBERS[t], args.rounds)]
     print(f"best of {args.rounds} rounds ({STEPS} value steps, {SOLVES} CG solves), one thread")
     for row in rows:
@@ -232,7 +248,8 @@ def main() -> None:
             f"compiled {row['compiled us']:7.0f} us  speed-up {row['speed-up']:.2f}x  "
             f"(compile {row['compile s']:.0f} s)  same bits: {row['same bits']} "
             f"(largest difference {row['largest difference']:.1e})  "
-            f"member bits alike in batches of two sizes: eager {row['eager slots']}, "
+            f"member bits alike in batches of {', '.join(map(str, row['sizes']))}: "
+            f"eager {row['eager slots']}, "
             f"compiled {row['compiled slots']}"
         )
 
