@@ -136,8 +136,8 @@ def test_cheetah_reading_and_its_seed_table() -> None:
     one = students.iloc[[1]]
     text = h.cheetah_reading(claims, one, pd.Series([""]))
     assert (
-        "at one seed per arm the table above reads the Students' difference, +5, as reproduced "
-        "and the Teachers', +5, as equivalent." in text
+        "at one seed per arm the table above reads the Students' difference as reproduced "
+        "and the Teachers' as equivalent." in text
     )
     assert "did not end higher in the one seed both methods have run." in text
     student = {**CHEETAH, "verdict": "reproduced", "n_a": 36, "n_b": 36, "stage": "4 of 4"}
@@ -146,8 +146,8 @@ def test_cheetah_reading_and_its_seed_table() -> None:
     text = h.cheetah_reading(claims, students, table.note)
     assert (
         "at 36 seeds per arm (the plan's stage 4 of 4) the table above reads the Students' "
-        "difference, +5, as reproduced and the Teachers', +31, as contradicted: the balancing "
-        "Teachers earn more, where the paper reports Teachers alike." in text
+        "difference as reproduced and the Teachers' as contradicted: the balancing Teachers "
+        "earn more, where the paper reports Teachers alike." in text
     )
     assert h.cheetah_reading(rows(), students, table.note).startswith("No head-angle seed")
 

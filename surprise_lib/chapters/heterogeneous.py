@@ -152,9 +152,8 @@ def cheetah_reading(rows: pd.DataFrame, students: pd.DataFrame, notes: pd.Series
     halves = (
         f"{seeds} leave both halves open (both rows of the table above are inconclusive)"
         if s.verdict == t.verdict == "inconclusive"
-        else f"at {seeds} the table above reads the Students' difference, "
-        f"{signed(s.difference)}, as {s.verdict} and the Teachers', {signed(t.difference)}, "
-        f"as {t.verdict}"
+        else f"at {seeds} the table above reads the Students' difference as {s.verdict} "
+        f"and the Teachers' as {t.verdict}"
     )
     if t.verdict == "contradicted":
         halves += (

@@ -203,23 +203,12 @@ def _p(x: float) -> str:
     return "< 0.001" if x < 0.001 else f"{x:.3f}"
 
 
-def partings(narrow: pd.DataFrame, wide: pd.DataFrame, alpha: float = 0.05) -> str:
-    """The reading of a :func:`version_check` on a few seeds (``narrow``) against
-    the same comparisons over more seeds (``wide``), in words: which rows of
-    ``narrow`` tell the versions apart, whether each still does in ``wide``,
-    which rows part in ``wide`` only, and how often one or more of ``k`` rows
-    part by chance alone when the versions are the same (at least
-    ``1 - (1 - alpha)^k`` for ``k`` independent rows, each tested at ``alpha``;
-    a row parts when either of its two tests rejects, so its own chance is
-    ``alpha`` or more)."""
-    k = len(narrow)
-    if k == 0:
-        return ""
-    level = f"{100 * alpha:g}\u00a0%"
-    many = "comparison" if k == 1 else "comparisons"
-    index = ["experiment", "method", "who"]
-    keyed = wide.set_index(index) if len(wide) else None
-    parted = narrow[~narrow.same.astype(bool)]
+INDEX = ["experiment", "method", "who"]
+
+
+def _parted_readings(parted: pd.DataFrame, keyed: pd.DataFrame | None) -> list[str]:
+    """Each row that parts on the fewer seeds, and whether it still parts in
+    ``keyed`` (the wider check, indexed by :data:`INDEX`)."""
     readings = []
     for r in parted.itertuples():
         head = (
@@ -235,9 +224,14 @@ def partings(narrow: pd.DataFrame, wide: pd.DataFrame, alpha: float = 0.05) -> s
         readings.append(
             f"{head}, {holds} over {w.n_a} and {w.n_b} seeds (p {_p(w.p_welch)} / {_p(w.p_ks)})"
         )
-    # Rows that part over more seeds only: more runs, so more power.
-    few = narrow.set_index(index)
-    seen = set(map(tuple, parted[index].to_numpy()))
+    return readings
+
+
+def _late_readings(narrow: pd.DataFrame, parted: pd.DataFrame, wide: pd.DataFrame) -> list[str]:
+    """Each row that parts over more seeds only (more runs, so more power),
+    with its p on the fewer."""
+    few = narrow.set_index(INDEX)
+    seen = set(map(tuple, parted[INDEX].to_numpy()))
     late = []
     for w in wide[~wide.same.astype(bool)].itertuples() if len(wide) else ():
         key = (w.experiment, w.method, w.who)
@@ -253,6 +247,26 @@ def partings(narrow: pd.DataFrame, wide: pd.DataFrame, alpha: float = 0.05) -> s
             f"{w.mean_b:.1f} (b) over {w.n_a} and {w.n_b} seeds, Welch / KS p "
             f"{_p(w.p_welch)} / {_p(w.p_ks)} ({there})"
         )
+    return late
+
+
+def partings(narrow: pd.DataFrame, wide: pd.DataFrame, alpha: float = 0.05) -> str:
+    """The reading of a :func:`version_check` on a few seeds (``narrow``) against
+    the same comparisons over more seeds (``wide``), in words: which rows of
+    ``narrow`` tell the versions apart, whether each still does in ``wide``,
+    which rows part in ``wide`` only, and how often one or more of ``k`` rows
+    part by chance alone when the versions are the same (at least
+    ``1 - (1 - alpha)^k`` for ``k`` independent rows, each tested at ``alpha``;
+    a row parts when either of its two tests rejects, so its own chance is
+    ``alpha`` or more)."""
+    k = len(narrow)
+    if k == 0:
+        return ""
+    level = f"{100 * alpha:g}\u00a0%"
+    many = "comparison" if k == 1 else "comparisons"
+    keyed = wide.set_index(INDEX) if len(wide) else None
+    parted = narrow[~narrow.same.astype(bool)]
+    late = _late_readings(narrow, parted, wide)
     if parted.empty and not late:
         wider = ", on these seeds or over more" if keyed is not None else ""
         return f"None of the {k} {many} tells the versions apart at {level}{wider}."
@@ -260,10 +274,8 @@ def partings(narrow: pd.DataFrame, wide: pd.DataFrame, alpha: float = 0.05) -> s
         text = f"None of the {k} {many} tells the versions apart at {level} on these seeds"
     else:
         verb = "tells" if len(parted) == 1 else "tell"
-        text = (
-            f"{len(parted)} of the {k} {many} {verb} the versions apart at {level}: "
-            + "; ".join(readings)
-        )
+        text = f"{len(parted)} of the {k} {many} {verb} the versions apart at {level}: "
+        text += "; ".join(_parted_readings(parted, keyed))
     if late:
         verb = "parts" if len(late) == 1 else "part"
         text += f". Over more seeds only, {len(late)} {verb}: " + "; ".join(late)
