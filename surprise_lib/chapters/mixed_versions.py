@@ -31,6 +31,8 @@ import pandas as pd
 from surprise_lib.core.stats import per_seed, welch
 
 WHO = {"teacher_return": "Teacher", "student_return": "Student"}
+#: The columns that name one comparison.
+INDEX = ["experiment", "method", "who"]
 
 #: The power at which :func:`detectable` states the smallest difference found.
 POWER = 0.8
@@ -195,15 +197,16 @@ def version_table(check: pd.DataFrame) -> pd.DataFrame:
         "detectable ±": f"{r.detectable:.1f}", "same": r.same,
     } for r in check.itertuples()]  # fmt: skip
     columns = ["seeds (a / b)", "a", "b", "p (Welch / KS)", "detectable ±", "same"]
-    index = ["experiment", "method", "who"]
-    return pd.DataFrame(rows, columns=index + columns).set_index(index)
+    return pd.DataFrame(rows, columns=INDEX + columns).set_index(INDEX)
 
 
 def _p(x: float) -> str:
     return "< 0.001" if x < 0.001 else f"{x:.3f}"
 
 
-INDEX = ["experiment", "method", "who"]
+def _named(r) -> str:
+    """A comparison's name and its two means, as the readings open."""
+    return f"{r.experiment} ({r.method}, {r.who}): {r.mean_a:.1f} (a) against {r.mean_b:.1f} (b)"
 
 
 def _parted_readings(parted: pd.DataFrame, keyed: pd.DataFrame | None) -> list[str]:
@@ -211,10 +214,7 @@ def _parted_readings(parted: pd.DataFrame, keyed: pd.DataFrame | None) -> list[s
     ``keyed`` (the wider check, indexed by :data:`INDEX`)."""
     readings = []
     for r in parted.itertuples():
-        head = (
-            f"{r.experiment} ({r.method}, {r.who}): {r.mean_a:.1f} (a) against "
-            f"{r.mean_b:.1f} (b), Welch / KS p {_p(r.p_welch)} / {_p(r.p_ks)}"
-        )
+        head = f"{_named(r)}, Welch / KS p {_p(r.p_welch)} / {_p(r.p_ks)}"
         key = (r.experiment, r.method, r.who)
         if keyed is None or key not in keyed.index:
             readings.append(f"{head}, with no wider comparison")
@@ -243,8 +243,7 @@ def _late_readings(narrow: pd.DataFrame, parted: pd.DataFrame, wide: pd.DataFram
             else "with no narrower comparison"
         )
         late.append(
-            f"{w.experiment} ({w.method}, {w.who}): {w.mean_a:.1f} (a) against "
-            f"{w.mean_b:.1f} (b) over {w.n_a} and {w.n_b} seeds, Welch / KS p "
+            f"{_named(w)} over {w.n_a} and {w.n_b} seeds, Welch / KS p "
             f"{_p(w.p_welch)} / {_p(w.p_ks)} ({there})"
         )
     return late
