@@ -4,9 +4,12 @@ The floor of an epoch is its matrix arithmetic at the rate this core
 multiplies the epoch's own shapes, plus the physics of the epoch's
 environment steps:
 
-- the epoch's GFLOP come from torch's profiler (``with_flops=True``), which
-  counts the matrix products (``mm``, ``addmm``, ``bmm``, ``baddbmm``) of
-  one whole epoch, shape by shape;
+- the epoch's GFLOP are those of every matrix product of one whole epoch,
+  shape by shape: the products torch's profiler records (``mm``, ``addmm``,
+  ``bmm``, ``baddbmm`` and their in-place forms, such as the ``baddbmm_``
+  of TRPO's tangent pass, for which the profiler itself counts no FLOPs),
+  each counted as ``2 b m k n``, and the samplers' numpy forward passes,
+  which the profiler does not see;
 - the GEMM rate is ``torch.baddbmm`` timed at each shape that holds at least
   :data:`SHAPE_SHARE` of those FLOPs. Two floors are printed: "floor s" puts
   every FLOP at the rate of the shape that holds most of them (the largest,
@@ -52,6 +55,7 @@ from torch.profiler import ProfilerActivity, profile
 
 from surprise_lib.engine import learners
 from surprise_lib.engine import loop as engine_loop
+from surprise_lib.engine import sampler as engine_sampler
 from surprise_lib.engine.loop import BatchLoop
 from surprise_lib.engine.sampler import StackedSampler
 from surprise_lib.engine.teaching import TeachingConfig
@@ -64,7 +68,15 @@ EXPERIMENTS = {
 }
 REPO = Path(__file__).resolve().parents[1]
 MEMBERS = {"mountaincar": 16, "cartpole": 16, "halfcheetah": 4}
-PRODUCTS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+# Matrix products as the profiler names them, out-of-place and in place.
+PRODUCTS = (
+    "aten::mm",
+    "aten::addmm",
+    "aten::addmm_",
+    "aten::bmm",
+    "aten::baddbmm",
+    "aten::baddbmm_",
+)
 SHAPE_SHARE = 0.002  # a shape with less of the epoch's FLOPs is not timed on its own
 # The epoch's phases: functions the loop calls, by the module attribute it calls.
 PHASES = {
@@ -111,15 +123,48 @@ def phases(table: dict[str, float]):
 
 def profiled_flops(loop: BatchLoop) -> dict[tuple[int, int, int, int], float]:
     """One epoch's FLOPs of matrix products by (b, m, k, n) shape."""
-    with profile(activities=[ProfilerActivity.CPU], with_flops=True, record_shapes=True) as prof:
-        loop.epoch()
     by_shape: dict[tuple, float] = defaultdict(float)
-    for event in prof.key_averages(group_by_input_shape=True):
-        if event.key in PRODUCTS and event.flops:
-            by_shape[gemm_shape(event.key, ast.literal_eval(str(event.input_shapes)))] += (
-                event.flops
-            )
+    with numpy_products(by_shape):
+        with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+            loop.epoch()
+    by_shape.update(product_flops(prof.key_averages(group_by_input_shape=True), by_shape))
     return dict(by_shape)
+
+
+def product_flops(events, by_shape: dict | None = None) -> dict[tuple[int, int, int, int], float]:
+    """The FLOPs ``2 b m k n`` of the matrix products among the profiler's
+    ``events`` (grouped by input shape), added to ``by_shape``'s."""
+    by_shape = defaultdict(float, by_shape or {})
+    for event in events:
+        if event.key in PRODUCTS:
+            shape = gemm_shape(event.key, ast.literal_eval(str(event.input_shapes)))
+            b, m, k, n = shape
+            by_shape[shape] += 2.0 * b * m * k * n * event.count
+    return dict(by_shape)
+
+
+@contextmanager
+def numpy_products(by_shape: dict):
+    """Count the FLOPs of the samplers' numpy forward passes into ``by_shape``:
+    they are matrix products too, but torch's profiler does not see them."""
+    original = engine_sampler.numpy_stacked_mlp
+
+    def counting(net, members=None):
+        forward = original(net, members)
+        widths = [(w.shape[2], w.shape[1]) for w in net.weights]  # (in, out) per layer
+
+        def counted(x):
+            for k, n in widths:
+                by_shape[(x.shape[0], x.shape[1], k, n)] += 2.0 * x.shape[0] * x.shape[1] * k * n
+            return forward(x)
+
+        return counted
+
+    engine_sampler.numpy_stacked_mlp = counting
+    try:
+        yield
+    finally:
+        engine_sampler.numpy_stacked_mlp = original
 
 
 def floors(by_shape: dict, rates: dict, physics: float) -> tuple[float, float]:
@@ -133,10 +178,11 @@ def floors(by_shape: dict, rates: dict, physics: float) -> tuple[float, float]:
 
 def gemm_shape(op: str, shapes: list) -> tuple[int, int, int, int]:
     """(batch, m, k, n) of a matrix product from its input shapes."""
-    if op in ("aten::bmm", "aten::baddbmm"):
-        a, b = (shapes[1], shapes[2]) if op == "aten::baddbmm" else (shapes[0], shapes[1])
+    # The accumulating forms (addmm, baddbmm, in place or not) take the
+    # added matrix first, then the two factors.
+    a, b = (shapes[1], shapes[2]) if "add" in op else (shapes[0], shapes[1])
+    if "bmm" in op:
         return a[0], a[1], a[2], b[2]
-    a, b = (shapes[1], shapes[2]) if op == "aten::addmm" else (shapes[0], shapes[1])
     return 1, a[0], a[1], b[1]
 
 

@@ -57,6 +57,38 @@ def test_the_floor_at_each_shape_takes_each_shapes_own_rate() -> None:
     assert each > largest  # a small shape's slower rate raises the floor
 
 
+def test_the_floor_counts_every_matrix_product_once_in_place_or_not() -> None:
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    floor = _load("floor")
+    x, w, c = torch.randn(3, 5, 7), torch.randn(3, 7, 2), torch.randn(3, 5, 2)
+    a, b = torch.randn(4, 6), torch.randn(6, 9)
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        torch.bmm(x, w)
+        torch.baddbmm(c, x, w)
+        c.clone().baddbmm_(x, w)  # TRPO's tangent pass; the profiler counts it no FLOPs
+        torch.mm(a, b)
+        torch.addmm(torch.zeros(9), a, b)
+        x @ w  # matmul, which dispatches to bmm: counted there, once
+    counted = floor.product_flops(prof.key_averages(group_by_input_shape=True))
+    assert counted == {(3, 5, 7, 2): 4 * 2.0 * 3 * 5 * 7 * 2, (1, 4, 6, 9): 2 * 2.0 * 4 * 6 * 9}
+
+
+def test_the_floor_counts_the_samplers_numpy_forward_passes() -> None:
+    floor = _load("floor")
+    loop = floor.loop_of("mountaincar", 2)
+    by_shape: dict = defaultdict(float)
+    with floor.numpy_products(by_shape):
+        loop.teacher_sampler.collect(loop.teacher, 3)
+    members, n = 2, loop.settings.num_envs
+    widths = [(w.shape[2], w.shape[1]) for w in loop.teacher.net.weights]
+    assert dict(by_shape) == {
+        (members, n, k, out): 3 * 2.0 * members * n * k * out for k, out in widths
+    }
+    assert floor.engine_sampler.numpy_stacked_mlp.__name__ == "numpy_stacked_mlp"
+
+
 def test_the_line_search_benchmark_compares_against_the_whole_stack() -> None:
     import torch
 
