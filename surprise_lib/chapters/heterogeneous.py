@@ -14,18 +14,33 @@ from surprise_lib.core.stats import Comparison
 
 MODEL_NAMES = {"default": "authors'", "book-model": "book's"}
 NUMBER_WORDS = "none one two three four five six seven eight nine ten".split()
-ORDER = ("reproduced", "equivalent", "contradicted", "inconclusive")
+#: The verdicts in the order the readings give them; "undecided" is an
+#: inconclusive comparison whose plan has run its last stage (:func:`worded`).
+ORDER = ("reproduced", "equivalent", "contradicted", "inconclusive", "undecided")
+EVERY_SEED = "with every seed of its plan run"
 #: What a Student-gain verdict says, and a Teachers-alike verdict.
 STUDENTS = {
     "reproduced": "the balancing Teacher's Students earn more, as the paper reports",
     "equivalent": "the Students are shown alike",
     "contradicted": "the surprise maximiser's Students earn more",
     "inconclusive": "the Students are not told apart yet",
+    "undecided": f"the Students are not told apart, {EVERY_SEED}",
 }
 TEACHERS = dict.fromkeys(ORDER, "the Teachers differ") | {
     "equivalent": "the Teachers are shown alike, as the paper reports",
     "inconclusive": "the Teachers are not told apart yet",
+    "undecided": f"the Teachers are not told apart, {EVERY_SEED}",
 }
+
+
+def worded(rows: pd.DataFrame) -> pd.Series:
+    """Each claims row's verdict as the readings word it: "undecided" for an
+    inconclusive comparison whose plan has run its last stage ("4 of 4"), whose
+    words therefore say no "yet", as no more seeds are coming; the verdict
+    itself otherwise."""
+    stage = rows["stage"].fillna("").astype(str) if "stage" in rows else ""
+    last = pd.Series(stage, index=rows.index, dtype=str).str.fullmatch(r"(\d+) of \1")
+    return rows.verdict.mask(last & (rows.verdict == "inconclusive"), "undecided")
 
 
 def signed(x: float, digits: int = 0) -> str:
@@ -96,7 +111,8 @@ def mountaincar_reading(rows: pd.DataFrame, flags: pd.DataFrame) -> str:
     verb = {
         "equivalent": "earn about as much as",
         "inconclusive": "cannot yet be told apart from",
-    }.get(row.verdict, "earn less than" if row.difference < 0 else "earn more than")
+        "undecided": "cannot be told apart from",
+    }.get(worded(rows).loc[row.name], "earn less than" if row.difference < 0 else "earn more than")
     held = flags["Teachers at the flag"]
     ours, theirs = held.get("ours", 0), held.get("surprise", 0)
     many = "Fewer" if ours < theirs else "More" if ours > theirs else "As many"
@@ -111,9 +127,9 @@ def mountaincar_reading(rows: pd.DataFrame, flags: pd.DataFrame) -> str:
 
 
 def _grouped(rows: pd.DataFrame, phrases: Mapping[str, str], names: Mapping[str, str]) -> str:
-    parts = []
+    parts, words = [], worded(rows)
     for verdict in ORDER:
-        chosen = rows[rows.verdict == verdict]
+        chosen = rows[words == verdict]
         if len(chosen):
             pairs = listed(f"the {names[t]}" for t in chosen.task)
             diffs = listed(signed(d) for d in chosen.difference)
@@ -324,6 +340,7 @@ SAID = {
     "reproduced": "the gain the paper reports is reproduced",
     "contradicted": "the surprise maximiser's Students earn more",
     "inconclusive": "the seeds do not decide it yet; the Reproduction report says how many would",
+    "undecided": f"the seeds do not decide it, {EVERY_SEED}",
 }
 
 
@@ -336,10 +353,11 @@ def gains_summary(rows: pd.DataFrame, names: Mapping[str, str]) -> str:
     readings = "; ".join(
         f"with the {names[r.task]} {signed(r.difference)} ({r.verdict})" for r in gains.itertuples()
     )
+    words = worded(gains)
     verdicts = " ".join(
-        f"With {listed('the ' + names[t] for t in gains.task[gains.verdict == v])}, {SAID[v]}."
+        f"With {listed('the ' + names[t] for t in gains.task[words == v])}, {SAID[v]}."
         for v in ORDER
-        if (gains.verdict == v).any()
+        if (words == v).any()
     )
     return (
         "- The balancing Teacher's Students against the surprise maximiser's: "
@@ -370,18 +388,20 @@ def students_takeaway(rows: pd.DataFrame, names: Mapping[str, str]) -> str:
     verdict; an open comparison that a registered plan follows says so."""
     gains = rows[(rows.claim == "C2 Student gains") & rows.task.isin(list(names))]
     plan = gains.get("registered", pd.Series(False, index=gains.index))
-    open_plan = plan[gains.verdict == "inconclusive"].any()
+    words = worded(gains)
+    open_plan = plan[words == "inconclusive"].any()
     said = {
         "equivalent": "the balancing Teacher's Students earn about as much as the surprise "
         "maximiser's, not more",
         "inconclusive": "the gain is still open"
         + (", and a registered plan is adding seeds" if open_plan else ""),
+        "undecided": f"the gain stays open, {EVERY_SEED}",
     }  # fmt: skip
     parts = [
-        f"on {listed('the ' + names[t] for t in gains.task[gains.verdict == v])} "
+        f"on {listed('the ' + names[t] for t in gains.task[words == v])} "
         + said.get(v, STUDENTS[v])
         for v in ORDER
-        if (gains.verdict == v).any()
+        if (words == v).any()
     ]
     text = "; ".join(parts) or "no pair's Students have been compared yet"
     return text[:1].upper() + text[1:] + "."
@@ -389,6 +409,8 @@ def students_takeaway(rows: pd.DataFrame, names: Mapping[str, str]) -> str:
 
 TAKEAWAY = {
     "inconclusive": "the seeds do not yet say what the penalty does to the Teacher.",
+    "undecided": "every seed of its plan has run, and they do not say what the penalty does "
+    "to the Teacher.",
     "equivalent": "both Teachers, and their Students, do alike.",
     "costs": "the penalty costs the Teacher the flag, and with it the Student.",
     "helps": "the penalty helps the Teacher to the flag, and the Student with it.",
@@ -398,7 +420,7 @@ TAKEAWAY = {
 def mountaincar_takeaway(rows: pd.DataFrame) -> str:
     """The takeaway's sentence on MountainCar, from its Teachers' row."""
     row = _row(rows, "mountaincar-power", "teacher")
-    verdict = "inconclusive" if row is None else row.verdict
+    verdict = "inconclusive" if row is None else worded(rows).loc[row.name]
     if verdict == "contradicted":
         verdict = "costs" if row.difference < 0 else "helps"
     return "On MountainCar's weak engine " + TAKEAWAY[verdict]
