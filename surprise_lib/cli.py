@@ -213,7 +213,9 @@ def _sweep(cmd: SweepCommand) -> int:
         else:
             outcomes = run_all(specs, cmd.out, **how)
         bad = [o for o in outcomes if o.status not in ("done", "skipped")]
-        log(f"sweep {sweep.name}: {len(outcomes) - len(bad)} finished, {len(bad)} not")
+        busy = sum(o.status == "busy" for o in outcomes)
+        held = f" ({busy} in use by another process)" if busy else ""
+        log(f"sweep {sweep.name}: {len(outcomes) - len(bad)} finished, {len(bad)} not{held}")
     for o in bad:
         print(f"{o.status}: {o.path}: {o.message.strip().splitlines()[-1]}", file=sys.stderr)
     return 1 if bad else 0

@@ -187,7 +187,11 @@ def test_a_run_folder_is_held_by_one_process(tmp_path: Path, monkeypatch) -> Non
             capture_output=True, text=True, timeout=120,
         )  # fmt: skip
         assert holder.returncode == 0, holder.stderr
-        assert f"in use by another process (pid {os.getpid()})" in holder.stdout
+        said = holder.stdout.splitlines()
+        assert said[0].startswith("busy ")  # not a failure of the run: it is running elsewhere
+        assert f"in use by another process (pid {os.getpid()})" in said[0]
+        assert said[1].startswith("busy ") and f"(pid {os.getpid()})" in said[1]  # the log line
+        assert said[2:] == ["logged: busy", "batched: busy"]
         assert not (run_dir / "manifest.json").exists()
     assert execute(s, tmp_path).status == "done"
     assert not (run_dir / runner.LOCK).exists()
@@ -223,8 +227,14 @@ import sys
 from surprise_lib.experiments.runner import execute
 from surprise_lib.experiments.sweeps import RunSpec
 from surprise_lib.engine.teaching import TeachingConfig
+from surprise_lib.experiments.runner import run_all
+from surprise_lib.experiments.batches import run_batches
 cfg = TeachingConfig(experiment="mountaincar-power", seed=0, epochs=4, batch_size=200)
-print(execute(RunSpec(cfg, "tiny"), sys.argv[1]).message)
+spec = RunSpec(cfg, "tiny")
+outcome = execute(spec, sys.argv[1])
+print(outcome.status, outcome.message)
+print("logged:", run_all([spec], sys.argv[1], log=print)[0].status)
+print("batched:", run_batches([spec], sys.argv[1], members=2)[0].status)
 """
 
 

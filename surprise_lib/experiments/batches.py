@@ -112,7 +112,7 @@ def execute_batch(
             try:
                 release = held.enter_context(lifetime.claim(run_dir))
             except lifetime.LockedError as err:
-                settled.append(Outcome(str(spec.path), "failed", str(err)))
+                settled.append(Outcome(str(spec.path), "busy", str(err)))
                 continue
             found = inspect(spec, run_dir, options.restart)
             if found.kind == "done":

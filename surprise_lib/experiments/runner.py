@@ -16,7 +16,7 @@ a log file; a failed run is recorded with its traceback and does not stop
 the others.
 
 A run folder is held by one process at a time (a lock on ``run.lock`` in
-it): a second process asked for the same run gets a failed outcome that names
+it): a second process asked for the same run gets a "busy" outcome that names
 the holder, instead of writing beside it. Once a process received SIGTERM or
 SIGINT it starts no further run, and a pool worker whose driver died stops at
 its next epoch with a checkpoint, so stopping or killing a sweep's driver
@@ -64,7 +64,7 @@ class Outcome:
     """What became of one run."""
 
     path: str
-    status: str  # done, skipped, failed, interrupted
+    status: str  # done, skipped, busy (held by another process), failed, interrupted
     message: str = ""
     wall_time_s: float = 0.0
     files: dict[str, bytes] = field(default_factory=dict)
@@ -187,7 +187,7 @@ def execute(
             if outcome.status in ("done", "skipped"):
                 release()
     except lifetime.LockedError as err:
-        return Outcome(str(spec.path), "failed", str(err))
+        return Outcome(str(spec.path), "busy", str(err))
     return outcome
 
 
@@ -316,6 +316,8 @@ def _log_line(outcome: Outcome) -> str:
     line = f"{outcome.status:11s} {outcome.path} ({outcome.wall_time_s:.0f} s)"
     if outcome.status == "failed":
         line += "\n" + outcome.message.rstrip()
+    elif outcome.status == "busy":
+        line += f": {outcome.message}"
     elif outcome.status == "done" and outcome.message:
         line += f", {outcome.message}"
     return line
