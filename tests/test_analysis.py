@@ -309,6 +309,9 @@ def test_claims_follow_a_plan_at_its_last_complete_stage() -> None:
     assert (fixed.n_a, fixed.stage, fixed.verdict) == (13, "", "reproduced")
     assert (staged.n_a, staged.stage, staged.verdict) == (10, "1 of 5", "inconclusive")
     assert staged.level == pytest.approx(level(plan, 1)) and staged.level < 1e-5
+    assert not fixed.final and not staged.final  # four more stages to come
+    short = Plan("mountaincar-power", (test,), stage_size=10, max_seeds=10)
+    assert analysis.claims("unused", claim="C3", table=table, plans=[short]).iloc[0].final
 
 
 def test_a_comparison_no_plan_test_follows_is_read_at_the_plans_stage_but_at_5_percent():

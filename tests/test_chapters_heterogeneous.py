@@ -21,7 +21,7 @@ def rows(*specs: dict) -> pd.DataFrame:
     base = {
         "claim": GAINS, "task": "cartpole-xlimit", "who": "student", "n_a": 10, "n_b": 10,
         "mean_a": 100.0, "sd_a": 80.0, "sd_b": 80.0, "difference": 5.0,
-        "verdict": "inconclusive", "stage": "", "registered": False,
+        "verdict": "inconclusive", "stage": "", "registered": False, "final": False,
     }  # fmt: skip
     return pd.DataFrame([{**base, **spec} for spec in specs], columns=list(base))
 
@@ -311,28 +311,27 @@ def test_counts_in_words_read_in_a_failure_list(k: int) -> None:
     assert f"Of the {h.count(k)} balancing Teachers" in text
 
 
-def test_an_open_comparison_whose_plan_has_run_every_stage_drops_the_yet() -> None:
-    stages = ["", "2 of 4", "4 of 4", "10 of 10", "1 of 10", "4 of 4"]
-    verdicts = ["inconclusive"] * 5 + ["reproduced"]
-    claims = rows(*({"stage": s, "verdict": v} for s, v in zip(stages, verdicts, strict=True)))
-    assert h.worded(claims).tolist() == [
-        "inconclusive", "inconclusive", "undecided", "undecided", "inconclusive", "reproduced",
-    ]  # fmt: skip
-    done = {"stage": "4 of 4"}
+def test_an_open_comparison_whose_plan_has_stopped_drops_the_yet() -> None:
+    finals = [False, True, True, False]
+    verdicts = ["inconclusive", "inconclusive", "reproduced", "inconclusive"]
+    claims = rows(*({"final": f, "verdict": v} for f, v in zip(finals, verdicts, strict=True)))
+    assert h.worded(claims).tolist() == ["inconclusive", "undecided", "reproduced", "inconclusive"]
+    assert h.worded(claims.drop(columns="final")).tolist() == verdicts  # no plans read
+    done = {"stage": "7 of 10", "final": True}  # stopped early: its primary test decided
     text = h.cartpole_reading(rows(done, {**done, "who": "teacher"}), NAMES)
-    assert "the Students are not told apart, with every seed of its plan run (+5)" in text
-    assert "the Teachers are not told apart, with every seed of its plan run (+5)" in text
+    assert "the Students are not told apart, and its plan has stopped (+5)" in text
+    assert "the Teachers are not told apart, and its plan has stopped (+5)" in text
     assert "yet" not in text
     names = {**NAMES, "halfcheetah-headangle": "cheetah"}
     half = {"task": "halfcheetah-headangle", "stage": "2 of 4", "registered": True}
     claims = rows({**done, "registered": True}, half)
     text = h.gains_summary(claims, names)
     assert "with the short track +5 (inconclusive)" in text  # the table's own word
-    assert "With the short track, the seeds do not decide it, with every seed" in text
+    assert "With the short track, the seeds do not decide it, and its plan has stopped." in text
     assert "With the cheetah, the seeds do not decide it yet" in text
     assert h.students_takeaway(claims, names) == (
         "On the cheetah the gain is still open, and a registered plan is adding seeds; on the "
-        "short track the gain stays open, with every seed of its plan run."
+        "short track the gain stays open, and its plan has stopped."
     )
     flags = h.flag_table(late({"ours": [100], "surprise": [100]}),
                          late({"ours": [100], "surprise": [100]}))  # fmt: skip
@@ -340,5 +339,5 @@ def test_an_open_comparison_whose_plan_has_run_every_stage_drops_the_yet() -> No
     assert "cannot be told apart from" in text and "(inconclusive as a claim" in text
     teacher = {**MOUNTAINCAR, **done, "who": "teacher", "claim": "C2 Teachers alike"}
     text = h.mountaincar_takeaway(rows(teacher))
-    assert text.startswith("On MountainCar's weak engine every seed of its plan has run, and")
+    assert text.startswith("On MountainCar's weak engine the plan has stopped, and its seeds")
     assert "yet" not in text

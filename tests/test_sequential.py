@@ -139,6 +139,20 @@ def test_a_plan_is_read_at_its_first_deciding_look() -> None:
     assert stopping_stage(_plan(direction="greater", margin=0.01), flat) == (2, 10)
 
 
+def test_a_plan_has_stopped_once_its_primary_test_is_decided_or_its_seeds_are_all_in() -> None:
+    from surprise_lib.experiments.sequential import stopping
+
+    plan = _plan(direction="greater", margin=0.01)
+    apart = _table(list(50 + np.arange(10.0)), list(np.arange(10.0)))
+    assert stopping(plan, apart) == (1, 5, True)  # decided at its first look
+    flat = _table(list(np.arange(10.0)), list(np.arange(10.0)))
+    assert stopping(plan, flat[flat.seed < 5]) == (1, 5, False)  # stage 2 still to run
+    assert stopping(plan, flat) == (2, 10, True)  # undecided, but no seeds left to add
+    assert stopping(plan, flat[flat.seed < 3]) == (0, 0, False)
+    for table in (apart, flat, flat[flat.seed < 5]):  # as the plan's standing reads it
+        assert stopping(plan, table)[2] == (standing(plan, table).next_stage is None)
+
+
 def test_equivalence_needs_both_one_sided_tests() -> None:
     rng = np.random.default_rng(2)
     a, b = list(rng.normal(0, 1, 10)), list(rng.normal(0, 1, 10))

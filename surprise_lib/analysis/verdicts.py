@@ -130,6 +130,7 @@ _ORDER = (
     "sd_b", "difference", "ci_low", "ci_high", "p_value", "test", "verdict", "expected",
     "margin", "p_welch", "p_tost", "tost_low", "tost_high", "power", "seeds_for_80",
     "chapter", "section", "figure", "statistic", "paper", "stage", "level", "registered",
+    "final",
 )  # fmt: skip
 
 
@@ -206,7 +207,9 @@ def claims(
     seeds of the plan's :func:`~surprise_lib.experiments.sequential.stopping_stage`, at its
     boundary's level; a row no plan test follows reads the arms a plan runs at
     that stage too, but at ``alpha``. Columns ``stage`` ("2 of 5"; empty without a plan),
-    ``level`` and ``registered`` (a plan test follows the row) say which.
+    ``level`` and ``registered`` (a plan test follows the row) say which, and
+    ``final`` whether that plan has stopped, so that no more seeds will come
+    to change the row (:func:`~surprise_lib.experiments.sequential.stopping`).
     Without ``plans`` every row is judged at ``alpha`` on every seed.
     ``rule="registered"``: each plan under its first rule (:data:`~surprise_lib.core.stats.RULES`).
 
@@ -245,7 +248,10 @@ def claims(
     plans = _plans(plans)
     followed = {_plan_key(p.experiment, t): p for p in plans for t in p.tests}
     checks.one_of("rule", rule, RULES)
-    rows = [_claim_row(c, table, last, alpha, power, followed, plans, rule) for c in chosen]
+    stopping = _Stopping(table, rule)
+    rows = [
+        _claim_row(c, table, last, alpha, power, followed, plans, rule, stopping) for c in chosen
+    ]
     return pd.DataFrame(rows)[list(_ORDER)]
 
 
@@ -262,8 +268,23 @@ def _plans(plans: Iterable[Plan] | str | Path | None) -> tuple[Plan, ...]:
     return plans
 
 
+class _Stopping(dict):
+    """Plan -> (stage, seeds per arm, stopped) over ``table``
+    (:func:`~surprise_lib.experiments.sequential.stopping`), read once a plan."""
+
+    def __init__(self, table: pd.DataFrame, rule: str) -> None:
+        super().__init__()
+        self.table, self.rule = table, rule
+
+    def of(self, plan: Plan) -> tuple[int, int, bool]:
+        if plan not in self:
+            self[plan] = sequential.stopping(plan, self.table, self.rule)
+        return self[plan]
+
+
 def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: float,
-               followed: dict, plans: tuple[Plan, ...], rule: str = "amended") -> dict:  # fmt: skip
+               followed: dict, plans: tuple[Plan, ...], rule: str = "amended",
+               stopping: _Stopping | None = None) -> dict:  # fmt: skip
     """One row of :func:`claims`: claim ``c`` judged over ``table``.
 
     A comparison no plan test follows, with an arm that a plan runs, reads
@@ -271,11 +292,11 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
     with a half-run stage), but at ``alpha``: it is a secondary comparison,
     and ``registered`` is False."""
     a, b = (_arm_values(table, c, which, last) for which in ("a", "b"))
-    stage, level = "", alpha
+    stage, level, final = "", alpha, False
     plan = followed.get((c.task, c.arm("a"), c.arm("b"), c.statistic))
     source, ran = (plan, (True, True)) if plan is not None else _running_plan(plans, c)
     if source is not None:
-        k, n = sequential.stopping_stage(source, table, rule)
+        k, n, final = (stopping or _Stopping(table, rule)).of(source)
         if k:  # before the first look, the seeds there are shown, not judged
             a, b = (v[v.index < n] if r else v for v, r in zip((a, b), ran, strict=True))
         stage = f"{k} of {len(source.stages)}"
@@ -291,7 +312,7 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
                                 level, plan.rule(rule))  # fmt: skip
     if source is not None and not k:
         row["verdict"] = "inconclusive"  # the plan's first look is still to come
-    row.update(stage=stage, level=level, registered=plan is not None)
+    row.update(stage=stage, level=level, registered=plan is not None, final=final)
     row["test"] = f"TOST ±{m:g}" if c.direction == 0 else "Welch t"
     if c.statistic == FOUND_REWARD and c.direction != 0:
         row["test"] = "Fisher exact"

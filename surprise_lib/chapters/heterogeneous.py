@@ -15,32 +15,32 @@ from surprise_lib.core.stats import Comparison
 MODEL_NAMES = {"default": "authors'", "book-model": "book's"}
 NUMBER_WORDS = "none one two three four five six seven eight nine ten".split()
 #: The verdicts in the order the readings give them; "undecided" is an
-#: inconclusive comparison whose plan has run its last stage (:func:`worded`).
+#: inconclusive comparison whose plan has stopped (:func:`worded`).
 ORDER = ("reproduced", "equivalent", "contradicted", "inconclusive", "undecided")
-EVERY_SEED = "with every seed of its plan run"
+STOPPED = "and its plan has stopped"
 #: What a Student-gain verdict says, and a Teachers-alike verdict.
 STUDENTS = {
     "reproduced": "the balancing Teacher's Students earn more, as the paper reports",
     "equivalent": "the Students are shown alike",
     "contradicted": "the surprise maximiser's Students earn more",
     "inconclusive": "the Students are not told apart yet",
-    "undecided": f"the Students are not told apart, {EVERY_SEED}",
+    "undecided": f"the Students are not told apart, {STOPPED}",
 }
 TEACHERS = dict.fromkeys(ORDER, "the Teachers differ") | {
     "equivalent": "the Teachers are shown alike, as the paper reports",
     "inconclusive": "the Teachers are not told apart yet",
-    "undecided": f"the Teachers are not told apart, {EVERY_SEED}",
+    "undecided": f"the Teachers are not told apart, {STOPPED}",
 }
 
 
 def worded(rows: pd.DataFrame) -> pd.Series:
     """Each claims row's verdict as the readings word it: "undecided" for an
-    inconclusive comparison whose plan has run its last stage ("4 of 4"), whose
-    words therefore say no "yet", as no more seeds are coming; the verdict
-    itself otherwise."""
-    stage = rows["stage"].fillna("").astype(str) if "stage" in rows else ""
-    last = pd.Series(stage, index=rows.index, dtype=str).str.fullmatch(r"(\d+) of \1")
-    return rows.verdict.mask(last & (rows.verdict == "inconclusive"), "undecided")
+    inconclusive comparison whose plan has stopped (its ``final`` column: the
+    plan's last stage, or an earlier one that decided its primary test),
+    whose words therefore say no "yet", as no more seeds are coming; the
+    verdict itself otherwise."""
+    final = rows["final"].fillna(False).astype(bool) if "final" in rows else False
+    return rows.verdict.mask(final & (rows.verdict == "inconclusive"), "undecided")
 
 
 def signed(x: float, digits: int = 0) -> str:
@@ -340,7 +340,7 @@ SAID = {
     "reproduced": "the gain the paper reports is reproduced",
     "contradicted": "the surprise maximiser's Students earn more",
     "inconclusive": "the seeds do not decide it yet; the Reproduction report says how many would",
-    "undecided": f"the seeds do not decide it, {EVERY_SEED}",
+    "undecided": f"the seeds do not decide it, {STOPPED}",
 }
 
 
@@ -395,7 +395,7 @@ def students_takeaway(rows: pd.DataFrame, names: Mapping[str, str]) -> str:
         "maximiser's, not more",
         "inconclusive": "the gain is still open"
         + (", and a registered plan is adding seeds" if open_plan else ""),
-        "undecided": f"the gain stays open, {EVERY_SEED}",
+        "undecided": f"the gain stays open, {STOPPED}",
     }  # fmt: skip
     parts = [
         f"on {listed('the ' + names[t] for t in gains.task[words == v])} "
@@ -409,8 +409,8 @@ def students_takeaway(rows: pd.DataFrame, names: Mapping[str, str]) -> str:
 
 TAKEAWAY = {
     "inconclusive": "the seeds do not yet say what the penalty does to the Teacher.",
-    "undecided": "every seed of its plan has run, and they do not say what the penalty does "
-    "to the Teacher.",
+    "undecided": "the plan has stopped, and its seeds do not say what the penalty does to "
+    "the Teacher.",
     "equivalent": "both Teachers, and their Students, do alike.",
     "costs": "the penalty costs the Teacher the flag, and with it the Student.",
     "helps": "the penalty helps the Teacher to the flag, and the Student with it.",

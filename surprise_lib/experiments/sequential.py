@@ -284,13 +284,22 @@ def stopping_stage(plan: Plan, table: pd.DataFrame, rule: str = "amended") -> tu
     at the first of them whose look decides its primary test; seeds of later
     stages (run ahead, or by hand) change nothing. Until then it is read at
     its last complete stage. ``rule``: see :meth:`Plan.rule`."""
+    return stopping(plan, table, rule)[:2]
+
+
+def stopping(plan: Plan, table: pd.DataFrame, rule: str = "amended") -> tuple[int, int, bool]:
+    """:func:`stopping_stage`, and whether the plan has stopped there (it adds
+    no more seeds): that look decided its primary test, or that stage is its
+    last. Its other tests may be inconclusive there, and stay so."""
     done = _complete_stages(plan, table)
     primary = next(t for t in plan.tests if t.primary)
     for k in done:
         row = _look_at(plan, primary, table, k, plan.stages[k - 1], rule)
         if row["decision"] not in ("continue", "inconclusive"):
-            return k, plan.stages[k - 1]
-    return (done[-1], plan.stages[done[-1] - 1]) if done else (0, 0)
+            return k, plan.stages[k - 1], True
+    if not done:
+        return 0, 0, False
+    return done[-1], plan.stages[done[-1] - 1], done[-1] == len(plan.stages)
 
 
 def _finished_seeds(plan: Plan, table: pd.DataFrame) -> dict[tuple[str, str], set[int]]:
