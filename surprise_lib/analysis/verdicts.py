@@ -207,10 +207,9 @@ def claims(
     seeds of the plan's :func:`~surprise_lib.experiments.sequential.stopping_stage`, at its
     boundary's level; a row no plan test follows reads the arms a plan runs at
     that stage too, but at ``alpha``. Columns ``stage`` ("2 of 5"; empty without a plan),
-    ``level`` and ``registered`` (a plan test follows the row) say which, and
-    ``final`` whether that plan has stopped, so that no more seeds will come
-    to change the row (:func:`~surprise_lib.experiments.sequential.stopping`).
-    Without ``plans`` every row is judged at ``alpha`` on every seed.
+    ``level``, ``registered`` (a plan test follows the row) and ``final`` (the
+    plan has stopped: :func:`~surprise_lib.experiments.sequential.stopping`) say
+    which. Without ``plans`` every row is judged at ``alpha`` on every seed.
     ``rule="registered"``: each plan under its first rule (:data:`~surprise_lib.core.stats.RULES`).
 
     Each arm gives one number per seed, the mean of the claim's statistic over
@@ -230,9 +229,8 @@ def claims(
     bound for TOST), ``seeds_for_80`` (seeds per arm for ``power`` at the
     observed difference and spread; inf when no number of seeds can show
     sameness), ``chapter``, ``section`` (its heading anchor), ``figure``,
-    ``statistic`` and ``paper`` (the
-    claim in words). ``claim`` keeps the rows whose label starts with it
-    ("C2", "C2 Teachers alike"); ``table`` reuses a table from
+    ``statistic`` and ``paper`` (the claim in words). ``claim`` keeps the rows
+    whose label starts with it ("C2", "C2 Teachers alike"); ``table`` reuses a table from
     :func:`surprise_lib.experiments.results.load` of the same folder.
     """
     from surprise_lib.experiments import results
@@ -247,11 +245,8 @@ def claims(
         table = results.load(results_dir)
     plans = _plans(plans)
     followed = {_plan_key(p.experiment, t): p for p in plans for t in p.tests}
-    checks.one_of("rule", rule, RULES)
     stopping = _Stopping(table, rule)
-    rows = [
-        _claim_row(c, table, last, alpha, power, followed, plans, rule, stopping) for c in chosen
-    ]
+    rows = [_claim_row(c, table, last, alpha, power, followed, plans, stopping) for c in chosen]
     return pd.DataFrame(rows)[list(_ORDER)]
 
 
@@ -274,6 +269,7 @@ class _Stopping(dict):
 
     def __init__(self, table: pd.DataFrame, rule: str) -> None:
         super().__init__()
+        checks.one_of("rule", rule, RULES)
         self.table, self.rule = table, rule
 
     def of(self, plan: Plan) -> tuple[int, int, bool]:
@@ -283,8 +279,7 @@ class _Stopping(dict):
 
 
 def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: float,
-               followed: dict, plans: tuple[Plan, ...], rule: str = "amended",
-               stopping: _Stopping | None = None) -> dict:  # fmt: skip
+               followed: dict, plans: tuple[Plan, ...], stopping: _Stopping) -> dict:  # fmt: skip
     """One row of :func:`claims`: claim ``c`` judged over ``table``.
 
     A comparison no plan test follows, with an arm that a plan runs, reads
@@ -296,7 +291,7 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
     plan = followed.get((c.task, c.arm("a"), c.arm("b"), c.statistic))
     source, ran = (plan, (True, True)) if plan is not None else _running_plan(plans, c)
     if source is not None:
-        k, n, final = (stopping or _Stopping(table, rule)).of(source)
+        k, n, final = stopping.of(source)
         if k:  # before the first look, the seeds there are shown, not judged
             a, b = (v[v.index < n] if r else v for v, r in zip((a, b), ran, strict=True))
         stage = f"{k} of {len(source.stages)}"
@@ -309,7 +304,7 @@ def _claim_row(c: Claim, table: pd.DataFrame, last: int, alpha: float, power: fl
         # A plan test is decided by its plan's rule (the same as _judge's unless
         # the first registered rule is asked for).
         row["verdict"] = decide(c.direction, row["difference"], row["p_welch"], row["p_tost"],
-                                level, plan.rule(rule))  # fmt: skip
+                                level, plan.rule(stopping.rule))  # fmt: skip
     if source is not None and not k:
         row["verdict"] = "inconclusive"  # the plan's first look is still to come
     row.update(stage=stage, level=level, registered=plan is not None, final=final)
