@@ -127,14 +127,15 @@ def profiled_flops(loop: BatchLoop) -> dict[tuple[int, int, int, int], float]:
     with numpy_products(by_shape):
         with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
             loop.epoch()
-    by_shape.update(product_flops(prof.key_averages(group_by_input_shape=True), by_shape))
+    for shape, flops in product_flops(prof.key_averages(group_by_input_shape=True)).items():
+        by_shape[shape] += flops
     return dict(by_shape)
 
 
-def product_flops(events, by_shape: dict | None = None) -> dict[tuple[int, int, int, int], float]:
+def product_flops(events) -> dict[tuple[int, int, int, int], float]:
     """The FLOPs ``2 b m k n`` of the matrix products among the profiler's
-    ``events`` (grouped by input shape), added to ``by_shape``'s."""
-    by_shape = defaultdict(float, by_shape or {})
+    ``events`` (grouped by input shape), by shape."""
+    by_shape: dict[tuple, float] = defaultdict(float)
     for event in events:
         if event.key in PRODUCTS:
             shape = gemm_shape(event.key, ast.literal_eval(str(event.input_shapes)))
