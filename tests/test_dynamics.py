@@ -21,6 +21,7 @@ from surprise_lib.learning.dynamics import (
     gaussian_nll,
     soft_clamp,
 )
+from surprise_lib.learning.stacked_dynamics import StackedReplay
 
 torch.set_num_threads(1)
 
@@ -370,6 +371,21 @@ def test_replay_keeps_the_most_recent_transitions():
     assert model2.replay_size == 100
     kept2 = model2.get_extra_state()["replay"]["inputs"][:, 0]
     assert sorted(kept2.tolist()) == obs[80:, 0].tolist()
+
+
+def test_stacked_replay_rows_are_the_members_rows_of_what_it_holds():
+    """Minibatch rows read from the whole buffers (no copy of the filled part)
+    are those of indexing the filled part, member by member, before and after
+    the replay wraps round."""
+    g = torch.Generator().manual_seed(0)
+    replay = StackedReplay(3, 50, 4, 2)
+    for n in (20, 20, 25):
+        replay.add(torch.randn(3, n, 4, generator=g), torch.randn(3, n, 2, generator=g))
+        idx = torch.randint(replay.size, (3, 30), generator=g)
+        members = torch.arange(3).unsqueeze(1)
+        inputs, targets = replay.rows(idx)
+        torch.testing.assert_close(inputs, replay.inputs[members, idx], rtol=0, atol=0)
+        torch.testing.assert_close(targets, replay.targets[members, idx], rtol=0, atol=0)
 
 
 # --------------------------------------------------------------------------- saving, determinism

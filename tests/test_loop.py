@@ -304,6 +304,19 @@ def test_tanh_is_tanh():
     torch.testing.assert_close(grad, 1 - torch.tanh(z.detach()) ** 2)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_tanh_rounds_as_two_sigmoid_of_twice_minus_one(dtype):
+    """Both paths of ``tanh`` (recording a gradient or not) give the bits of
+    ``sigmoid(2 x) * 2 - 1`` computed op by op, at sizes with and without a
+    scalar tail: the runs made before the fused form must stay reproducible."""
+    g = torch.Generator().manual_seed(0)
+    for shape in [(3, 5, 7), (17, 64, 128), (2, 1000, 3)]:
+        x = 4 * torch.randn(*shape, generator=g, dtype=dtype)
+        expected = torch.sigmoid(2 * x).mul(2).sub(1)
+        assert torch.equal(tanh(x), expected)
+        assert torch.equal(tanh(x.clone().requires_grad_()).detach(), expected)
+
+
 @pytest.mark.parametrize("discrete", [False, True])
 def test_the_fisher_product_is_the_hessian_of_the_kl(discrete):
     torch.manual_seed(0)

@@ -14,10 +14,10 @@ from torch.nn.utils import parameters_to_vector
 
 import surprise_lib  # noqa: F401
 from surprise_lib.engine.rollout import action_sampler, make_vec_env, numpy_mlp
-from surprise_lib.engine.sampler import StackedSampler
+from surprise_lib.engine.sampler import StackedSampler, stacked_action_sampler
 from surprise_lib.learning.bc import CloneSettings, clone_students, imitation_loss
 from surprise_lib.learning.policies import CategoricalPolicy, GaussianPolicy, make_policy
-from surprise_lib.learning.stacked import MemberAdam, StackedPolicy
+from surprise_lib.learning.stacked import MemberAdam, StackedPolicy, take_rows
 from surprise_lib.learning.trpo import TRPOSettings, conjugate_gradients, fisher_product, trpo_steps
 from surprise_lib.learning.values import gae
 
@@ -233,6 +233,52 @@ def test_numpy_sampler_matches_the_torch_policy():
     # Frequencies of each action match the mean probabilities.
     for k in range(3):
         assert abs((actions == k).mean() - probs[:, k].mean()) < 0.01
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_actions_drawn_up_front_are_those_drawn_step_by_step(discrete):
+    """The sampler draws a collection's random numbers before its first step;
+    the actions equal those of a draw per member and step with
+    ``action_sampler`` bit for bit, and every generator ends where the step-by-
+    step draws leave it."""
+    torch.manual_seed(0)
+    members, n, steps = 3, 2, 40
+    make = CategoricalPolicy if discrete else GaussianPolicy
+    singles = [make(4, 3, (16, 16)) for _ in range(members)]
+    if not discrete:
+        with torch.no_grad():
+            for k, p in enumerate(singles):
+                p.log_std.fill_(-0.3 * k)
+    obs = np.random.default_rng(5).normal(size=(steps, members, n, 4)).astype(np.float32)
+    up_front = [np.random.default_rng(10 + k) for k in range(members)]
+    one_by_one = [np.random.default_rng(10 + k) for k in range(members)]
+    draw = stacked_action_sampler(StackedPolicy(singles), up_front, steps, n)
+    alone = [action_sampler(p, rng) for p, rng in zip(singles, one_by_one, strict=True)]
+    for t in range(steps):
+        stacked = draw(obs[t])
+        for k in range(members):
+            np.testing.assert_allclose(stacked[k], alone[k](obs[t, k]), rtol=1e-5, atol=1e-5)
+    for a, b in zip(up_front, one_by_one, strict=True):
+        assert a.bit_generator.state == b.bit_generator.state
+    with pytest.raises(StopIteration):
+        draw(obs[0])  # a sampler draws for the steps it was made for, no more
+
+
+def test_take_rows_is_advanced_indexing():
+    """Rows by index from every member's slice: the numbers of ``t[arange, idx]``,
+    for floats and integers, more dimensions, repeated indices and a
+    non-contiguous input."""
+    g = torch.Generator().manual_seed(0)
+    for t in (
+        torch.randn(4, 50, 3, generator=g),
+        torch.randint(9, (4, 50), generator=g),
+        torch.randn(4, 80, 3, generator=g)[:, :50],
+    ):
+        idx = torch.randint(50, (4, 70), generator=g)
+        expected = t[torch.arange(4).unsqueeze(1), idx]
+        got = take_rows(t, idx)
+        assert got.dtype == expected.dtype and got.is_contiguous()
+        torch.testing.assert_close(got, expected, rtol=0, atol=0)
 
 
 def test_sampler_next_obs_is_the_final_observation_not_the_reset():

@@ -62,28 +62,41 @@ def numpy_stacked_mlp(
 
 
 def stacked_action_sampler(
-    policy: StackedPolicy, rngs: Sequence[np.random.Generator]
+    policy: StackedPolicy, rngs: Sequence[np.random.Generator], steps: int, n: int
 ) -> Callable[[np.ndarray], np.ndarray]:
-    """``obs (M, n, obs_dim) -> actions (M, n, ...)``, member m's drawn with ``rngs[m]``
-    exactly as :func:`surprise_lib.engine.rollout.action_sampler` draws one policy's; M is
-    ``len(rngs)``, the policy's first members (a batch's ballast comes last)."""
+    """``obs (M, n, obs_dim) -> actions (M, n, ...)`` for each of the next
+    ``steps`` steps, member m's drawn with ``rngs[m]`` exactly as
+    :func:`surprise_lib.engine.rollout.action_sampler` draws one policy's; M is
+    ``len(rngs)``, the policy's first members (a batch's ballast comes last).
+
+    The random numbers of all ``steps`` steps are drawn up front, one call per
+    member: numpy's generators fill an array in order, so member m's numbers
+    are those that ``steps`` draws of one step each would give, and its
+    generator ends in the same state. Drawing them step by step cost a call
+    per member and step, a fifth of a classic task's rollout."""
     forward = numpy_stacked_mlp(policy.net, len(rngs))
     if policy.discrete:
+        uniforms = iter(np.stack([rng.random((steps, n, 1)) for rng in rngs], axis=1))
 
         def categorical(obs: np.ndarray) -> np.ndarray:
             logits = forward(obs)
             probs = np.exp(logits - logits.max(axis=2, keepdims=True))
             cdf = np.cumsum(probs, axis=2)
-            u = np.stack([rng.random((obs.shape[1], 1)) for rng in rngs]) * cdf[..., -1:]
+            u = next(uniforms) * cdf[..., -1:]
             return np.minimum((u > cdf).sum(axis=2), logits.shape[2] - 1).astype(np.int64)
 
         return categorical
     std = policy.log_std[: len(rngs)].detach().exp().numpy()[:, None, :].copy()
+    act_dim = std.shape[2]
+    normals = iter(
+        np.stack(
+            [rng.standard_normal((steps, n, act_dim), dtype=np.float32) for rng in rngs], axis=1
+        )
+    )
 
     def gaussian(obs: np.ndarray) -> np.ndarray:
         mu = forward(obs)
-        noise = np.stack([rng.standard_normal(mu.shape[1:], dtype=np.float32) for rng in rngs])
-        return (mu + std * noise).astype(np.float32)
+        return (mu + std * next(normals)).astype(np.float32)
 
     return gaussian
 
@@ -147,7 +160,7 @@ class StackedSampler:
         term_buf = np.empty(shape, dtype=bool)
         done_buf = np.empty(shape, dtype=bool)
         episodes = [([], [], []) for _ in range(m)]
-        draw = stacked_action_sampler(policy, self.rngs)
+        draw = stacked_action_sampler(policy, self.rngs, steps_per_env, n)
         obs = self._obs
         for t in range(steps_per_env):
             obs_buf[t] = obs

@@ -43,6 +43,8 @@ from torch.distributions import Categorical, Distribution, Independent, Normal
 
 from surprise_lib.learning.policies import CategoricalPolicy, GaussianPolicy, ValueFunction
 
+_MINUS_ONE = torch.tensor(-1.0)
+
 
 class _Tanh(torch.autograd.Function):
     """tanh, computed as ``2 sigmoid(2x) - 1``, with derivatives ``1 - tanh^2``."""
@@ -52,7 +54,11 @@ class _Tanh(torch.autograd.Function):
     # every call, which cost 2 % of an epoch.
     @staticmethod
     def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        y = torch.sigmoid(2 * x).mul_(2).sub_(1)
+        # One buffer, three passes: doubling is exact, so ``-1 + 2 s`` rounds
+        # once, as ``(2 s) - 1`` does, whether or not the add is fused.
+        y = torch.mul(x, 2)
+        torch.sigmoid(y, out=y)
+        torch.add(_MINUS_ONE, y, alpha=2, out=y)
         ctx.save_for_backward(y)
         ctx.save_for_forward(y)
         return y
@@ -81,7 +87,9 @@ def tanh(x: torch.Tensor) -> torch.Tensor:
     operations).
     """
     if not (torch.is_grad_enabled() and x.requires_grad):
-        return torch.sigmoid(2 * x).mul_(2).sub_(1)
+        # In place on one new buffer (in-place operations, unlike ``out=``,
+        # carry forward-mode tangents).
+        return (2 * x).sigmoid_().mul_(2).sub_(1)
     return _Tanh.apply(x)
 
 
@@ -302,6 +310,19 @@ class StackedValue(nn.Module):
 
     def write_member(self, m: int, value_fn: ValueFunction) -> None:
         self.net.write_member(m, value_fn.net)
+
+
+def take_rows(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``t[m, idx[m]]`` for every member m: rows of (M, N, ...) ``t`` -> (M, K, ...)
+    for indices ``idx`` (M, K).
+
+    The same numbers as ``t[torch.arange(M)[:, None], idx]``, taken as one
+    ``index_select`` on the members' rows laid end to end: on CPU that took a
+    third of the time of the advanced indexing (17 members' 1,000 rows of
+    five numbers)."""
+    m, n = t.shape[:2]
+    flat = (idx + torch.arange(m).unsqueeze(1) * n).reshape(-1)
+    return t.reshape(m * n, *t.shape[2:]).index_select(0, flat).reshape(m, -1, *t.shape[2:])
 
 
 def flat_grad(output: torch.Tensor, params: Sequence[torch.Tensor], **kwargs: bool) -> torch.Tensor:

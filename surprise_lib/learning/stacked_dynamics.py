@@ -21,7 +21,7 @@ from torch.distributions import Independent, Normal
 from surprise_lib.learning import transitions
 from surprise_lib.learning.dynamics import GaussianDynamics, add_and_fit
 from surprise_lib.learning.gaussian import gaussian_nll, mean_std, soft_clamp
-from surprise_lib.learning.stacked import StackedMLP
+from surprise_lib.learning.stacked import StackedMLP, take_rows
 
 
 class StackedReplay:
@@ -48,6 +48,12 @@ class StackedReplay:
         self._targets[:, idx] = targets
         self._pos = (self._pos + n) % cap
         self.size = min(self.size + n, cap)
+
+    def rows(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Member m's inputs and targets at its rows ``idx[m]`` (M, K), each below
+        :attr:`size`; read from the whole buffers, so the (non-contiguous)
+        first :attr:`size` rows are not copied first."""
+        return take_rows(self._inputs, idx), take_rows(self._targets, idx)
 
     @property
     def inputs(self) -> torch.Tensor:
@@ -198,7 +204,6 @@ class StackedDynamics(nn.Module):
     def _minibatches(self, n_steps: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         inputs, targets = self.replay.inputs, self.replay.targets
         size, rows = self.replay.size, self.settings.minibatch_size
-        members = torch.arange(self.members).unsqueeze(1)
         for _ in range(n_steps):
             if size <= rows:  # contiguous, as a lone member's would be
                 yield inputs.contiguous(), targets.contiguous()
@@ -206,7 +211,7 @@ class StackedDynamics(nn.Module):
                 idx = torch.stack(
                     [torch.randint(size, (rows,), generator=g) for g in self.generators]
                 )
-                yield inputs[members, idx], targets[members, idx]
+                yield self.replay.rows(idx)
 
     def _steps(self, n_steps: int) -> torch.Tensor:
         log_scale = torch.log(self.target_std).sum(dim=1)

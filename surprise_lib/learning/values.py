@@ -26,7 +26,7 @@ import torch
 from surprise_lib.core import checks
 from surprise_lib.core.settings import Settings, setting
 from surprise_lib.learning.jacobian import LinearisedMLP
-from surprise_lib.learning.stacked import StackedValue
+from surprise_lib.learning.stacked import StackedValue, take_rows
 
 
 def gae(
@@ -79,8 +79,7 @@ def member_minibatches(
     ``torch.randperm(N, generator=generators[m])``."""
     m, n = tensors[0].shape[:2]
     order = torch.stack([torch.randperm(n, generator=g) for g in generators])
-    rows = torch.arange(m).unsqueeze(1)
-    yield from zip(*(t[rows, order].split(size, dim=1) for t in tensors), strict=True)
+    yield from zip(*(take_rows(t, order).split(size, dim=1) for t in tensors), strict=True)
 
 
 @dataclass(frozen=True)
