@@ -21,7 +21,10 @@ environment steps:
   numpy operations per step and is left in the "rest").
 
 The epochs and the GEMM rate are timed alternately, ``--rounds`` times, and
-the best of each is kept, so that a busy machine slows both alike. The epoch
+the best of each is kept, so that a busy machine slows both alike. Beside
+the best epoch's share it prints the median round's ("at the floor, median
+round", against the same floor): on a machine whose load changes, the gap
+between the two shows how much the load moved the epochs. The epoch
 is also split into its phases (the two samplers, the dynamics fits, the
 shaped reward, TRPO, the value fit, behaviour cloning): what is not at the
 floor is in one of them.
@@ -43,6 +46,7 @@ import ast
 import contextlib
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -230,7 +234,7 @@ def measure(task: str, members: int, rounds: int) -> dict[str, float]:
     shape = max(by_shape, key=by_shape.get)
     timed = [s for s, f in by_shape.items() if f >= SHAPE_SHARE * flops]
     rates: dict[tuple, float] = defaultdict(float)
-    best_epoch = float("inf")
+    best_epoch, epochs = float("inf"), []
     table: dict[str, float] = defaultdict(float)
     for _ in range(rounds):
         for s in timed:  # short timings at the small shapes, as often as the epochs
@@ -240,6 +244,7 @@ def measure(task: str, members: int, rounds: int) -> dict[str, float]:
             start = time.perf_counter()
             loop.epoch()
             elapsed = time.perf_counter() - start
+        epochs.append(elapsed)
         if elapsed < best_epoch:
             best_epoch, best_phases = elapsed, dict(table)
     physics = physics_seconds(loop)
@@ -257,6 +262,7 @@ def measure(task: str, members: int, rounds: int) -> dict[str, float]:
         "at the floor": floor / best_epoch,
         "floor s, each shape": floor_each,
         "at the floor, each shape": floor_each / best_epoch,
+        "at the floor, median round": floor / statistics.median(epochs),
         "shape GFLOP": shape_gflop,
         "shape GFLOP/s": shape_rates,
     }
@@ -323,6 +329,9 @@ def side_by_side(task: str, members: int, rounds: int, before: str, tree: Path) 
         rows["now"].append(measured_at(REPO, task, members, 1))
     best = {k: min(v, key=lambda r: r["epoch s/member"]) for k, v in rows.items()}
     shared_limits(best, [row for v in rows.values() for row in v], members)
+    for k, v in rows.items():  # each child timed one epoch: the median child's
+        median = statistics.median(r["epoch s/member"] for r in v) * members
+        best[k]["at the floor, median round"] = best[k]["floor s"] / median
     print(f"{EXPERIMENTS[task]}, batch of {members}, best of {rounds} alternate rounds:")
     print(f"  {'':<26} {'before (' + before[:7] + ')':>18} {'now':>10}")
     for name in shown(best["now"]):

@@ -41,6 +41,30 @@ def test_every_phase_of_the_floor_benchmark_is_timed_in_an_epoch() -> None:
         assert not getattr(getattr(owner, attr), "__name__", "").startswith("wrapper")
 
 
+def test_the_floor_gives_the_median_rounds_share_beside_the_best(monkeypatch) -> None:
+    """Every round's epoch is kept: the median round's share is taken against the
+    same floor as the best round's (here three rounds of 4, 1 and 2 seconds on a
+    floor of 0.5 s, with the epoch, the profile and the GEMM timings faked)."""
+    floor = _load("floor")
+
+    class Loop:
+        def epoch(self) -> None:
+            pass
+
+    shape = (17, 1000, 128, 128)
+    monkeypatch.setattr(floor, "loop_of", lambda task, members: Loop())
+    monkeypatch.setattr(floor, "profiled_flops", lambda loop: {shape: 25e9})
+    monkeypatch.setattr(floor, "gemm_rate", lambda s, seconds=0.3: 50e9)
+    monkeypatch.setattr(floor, "physics_seconds", lambda loop: 0.0)
+    clock = iter([0.0, 4.0, 10.0, 11.0, 20.0, 22.0])
+    monkeypatch.setattr(floor.time, "perf_counter", lambda: next(clock))
+    row = floor.measure("mountaincar", 2, rounds=3)
+    assert row["floor s"] == pytest.approx(0.5)
+    assert row["epoch s/member"] == pytest.approx(1.0 / 2)
+    assert row["at the floor"] == pytest.approx(0.5 / 1.0)
+    assert row["at the floor, median round"] == pytest.approx(0.5 / 2.0)
+
+
 def test_the_floor_counts_mujocos_physics_on_halfcheetah_only() -> None:
     floor = _load("floor")
     assert floor.physics_seconds(floor.loop_of("mountaincar", 1)) == 0.0
