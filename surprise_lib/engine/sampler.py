@@ -73,7 +73,8 @@ def stacked_action_sampler(
     member: numpy's generators fill an array in order, so member m's numbers
     are those that ``steps`` draws of one step each would give, and its
     generator ends in the same state. Drawing them step by step cost a call
-    per member and step, a fifth of a classic task's rollout."""
+    per member and step: for 16 members 28 microseconds a step (categorical)
+    and 32 (Gaussian), measured on their own."""
     forward = numpy_stacked_mlp(policy.net, len(rngs))
     if policy.discrete:
         uniforms = iter(np.stack([rng.random((steps, n, 1)) for rng in rngs], axis=1))

@@ -77,7 +77,7 @@ def member_minibatches(
     """One shuffled pass over (M, N, ...) tensors, ``size`` rows of every member
     at a time; member m's order is drawn from ``generators[m]`` as
     ``torch.randperm(N, generator=generators[m])``."""
-    m, n = tensors[0].shape[:2]
+    n = tensors[0].shape[1]
     order = torch.stack([torch.randperm(n, generator=g) for g in generators])
     yield from zip(*(take_rows(t, order).split(size, dim=1) for t in tensors), strict=True)
 
